@@ -1,0 +1,318 @@
+"""The environment API: pure ``reset(key)`` and ``step(state, action)`` for one world.
+
+Batching is added once, at the edge: ``BatchedEnv`` vmaps and jits both. An action is
+(primitive, pixel, pixel, angle bin) in the workspace's pixel coordinates (``workspace``):
+
+- ``Action.primitive``: 0 = push, 1 = pick&place;
+- ``Action.p0``: [2] (row u, column v) of the pick point or the push start;
+- ``Action.p1``: [2] (u, v) of the place point (ignored by a push);
+- ``Action.rot``: angle bin, of ``workspace.PUSH_ROTATIONS`` (12) bins for a push (push
+  direction) or of ``workspace.PLACE_ROTATIONS`` (36) for pick&place (rotation of the held
+  object between pick and place, Transporter's convention with one pick rotation).
+
+Out-of-range actions are rejected by ``check_action`` with a clear error outside ``jit`` (the
+batched wrapper calls it on concrete actions) and clipped and flagged (``info["action_clipped"]``)
+inside.
+
+Per-env model fields (box sizes, colours, masses) live in the state (``ModelFields``), so one
+compiled step serves every env of a batch.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from hclm_jax import workspace as ws
+from hclm_jax.env import heightmap, kinematics, layout, physics, primitives
+from hclm_jax.env.scene import Scene
+
+PUSH, PICK_PLACE = primitives.PUSH, primitives.PICK_PLACE
+PRIMITIVE_NAMES = ("push", "pick_place")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Environment settings.
+
+    Attributes:
+      primitive: timing and geometry of the primitives.
+      mat_rgb: colour of the workspace mat in the heightmap.
+      reset_settle_steps: control steps of settling after a reset (0: the layout is at rest).
+      guard_max_speed: an object faster than this (m/s) marks the physics as failed.
+      guard_max_distance: an object farther than this (m) from the origin marks it failed.
+    """
+
+    primitive: primitives.PrimitiveConfig = primitives.PrimitiveConfig()
+    mat_rgb: tuple[int, int, int] = heightmap.DEFAULT_MAT_RGB
+    reset_settle_steps: int = 0
+    guard_max_speed: float = 10.0
+    guard_max_distance: float = 5.0
+
+
+@struct.dataclass
+class Action:
+    """One action (add a leading axis [B] for a batch): see the module docstring."""
+
+    primitive: jax.Array  # int32 []
+    p0: jax.Array  # int32 [2]
+    p1: jax.Array  # int32 [2]
+    rot: jax.Array  # int32 []
+
+    @staticmethod
+    def make(primitive, p0, p1=(0, 0), rot=0) -> "Action":
+        return Action(
+            primitive=jnp.asarray(primitive, jnp.int32),
+            p0=jnp.asarray(p0, jnp.int32),
+            p1=jnp.asarray(p1, jnp.int32),
+            rot=jnp.asarray(rot, jnp.int32),
+        )
+
+
+@struct.dataclass
+class ModelFields:
+    """Per-env model fields (G geoms, Nb bodies); ``apply`` swaps them into the MJX model."""
+
+    geom_size: jax.Array  # [G, 3]
+    geom_pos: jax.Array  # [G, 3]
+    geom_rbound: jax.Array  # [G]
+    geom_aabb: jax.Array  # [G, 6]
+    geom_rgba: jax.Array  # [G, 4]
+    body_mass: jax.Array  # [Nb]
+    body_inertia: jax.Array  # [Nb, 3]
+
+    @staticmethod
+    def from_model(model: mjx.Model) -> "ModelFields":
+        return ModelFields(**{f.name: jnp.asarray(getattr(model, f.name)) for f in dataclasses.fields(ModelFields)})
+
+    def apply(self, model: mjx.Model) -> mjx.Model:
+        return model.replace(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ModelFields)})
+
+
+@struct.dataclass
+class EnvState:
+    """State of one world.
+
+    Attributes:
+      pstate: physics state.
+      arm: commanded arm (joint targets and the tip pose they were solved for).
+      fields: per-env model fields.
+      obs: heightmap after the last reset or step.
+      steps: int32 number of primitives executed since reset.
+      info: flat dict of scalars from the last step (see ``Env.step``).
+    """
+
+    pstate: physics.PhysicsState
+    arm: primitives.ArmState
+    fields: ModelFields
+    obs: heightmap.Heightmap
+    steps: jax.Array
+    info: dict
+
+
+# A layout function draws the initial poses (and may resize/recolour objects) of one episode:
+# (key, scene, default fields) -> (Layout, ModelFields).
+LayoutFn = Callable[[jax.Array, Scene, ModelFields], tuple[layout.Layout, ModelFields]]
+
+
+def check_action(action: Action) -> None:
+    """Raise ``ValueError`` naming the problem if a concrete (batch of) action is out of range."""
+    prim = np.asarray(action.primitive)
+    p0, p1, rot = np.asarray(action.p0), np.asarray(action.p1), np.asarray(action.rot)
+    if p0.shape[-1:] != (2,) or p1.shape[-1:] != (2,):
+        raise ValueError(f"Action.p0/p1 must be (row, column) pairs [..., 2], got {p0.shape} and {p1.shape}")
+    if not np.isin(prim, (PUSH, PICK_PLACE)).all():
+        raise ValueError(f"Action.primitive must be 0 (push) or 1 (pick&place), got {np.unique(prim)}")
+    for name, p, used in (("p0", p0, np.ones_like(prim, bool)), ("p1", p1, prim == PICK_PLACE)):
+        bad = used & ~np.asarray(ws.pixel_in_image(p[..., 0], p[..., 1]))
+        if bad.any():
+            raise ValueError(
+                f"Action.{name} {p[bad][0].tolist()} is outside the {ws.HEIGHT}x{ws.WIDTH} heightmap "
+                f"(rows 0..{ws.HEIGHT - 1}, columns 0..{ws.WIDTH - 1})"
+            )
+    n_bins = np.where(prim == PUSH, ws.PUSH_ROTATIONS, ws.PLACE_ROTATIONS)
+    if ((rot < 0) | (rot >= n_bins)).any():
+        raise ValueError(
+            f"Action.rot must be in [0, {ws.PUSH_ROTATIONS}) for a push and [0, {ws.PLACE_ROTATIONS}) "
+            f"for pick&place, got {rot.tolist()}"
+        )
+
+
+def clip_action(action: Action) -> tuple[Action, jax.Array]:
+    """Clip an action into range inside ``jit``: (clipped action, bool [] whether it changed)."""
+    prim = jnp.clip(action.primitive, 0, 1)
+    lim = jnp.array([ws.HEIGHT - 1, ws.WIDTH - 1])
+    p0 = jnp.clip(action.p0, 0, lim)
+    p1 = jnp.clip(action.p1, 0, lim)
+    n_bins = jnp.where(prim == PUSH, ws.PUSH_ROTATIONS, ws.PLACE_ROTATIONS)
+    rot = jnp.clip(action.rot, 0, n_bins - 1)
+    changed = (
+        (prim != action.primitive) | jnp.any(p0 != action.p0) | (rot != action.rot)
+        | ((prim == PICK_PLACE) & jnp.any(p1 != action.p1))
+    )
+    return Action(primitive=prim, p0=p0, p1=p1, rot=rot), changed
+
+
+class Env:
+    """One world of a scene; all methods are pure functions of their arguments.
+
+    Args:
+      scene: the compiled scene.
+      layout_fn: draws each episode's initial layout (see ``LayoutFn``).
+      config: environment settings; ``EnvConfig()`` if None.
+      max_half_extent: [G] or [G, 3] bound on each geom's half sizes over all episodes (for the
+        heightmap's windows); the model's own sizes if None.
+    """
+
+    def __init__(self, scene: Scene, layout_fn: LayoutFn, config: EnvConfig | None = None,
+                 max_half_extent=None):
+        self.scene = scene
+        self.layout_fn = layout_fn
+        self.config = EnvConfig() if config is None else config
+        ids = scene.ids
+        bound = np.asarray(scene.mj_model.geom_size) if max_half_extent is None else np.asarray(max_half_extent)
+        self.render_spec = heightmap.make_render_spec(
+            ids.rendered_geoms, bound[ids.rendered_geoms], mat_rgb=self.config.mat_rgb
+        )
+        self._geom_segid = jnp.asarray(ids.geom_object)
+        self._default_fields = ModelFields.from_model(scene.model)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def model_for(self, state: EnvState) -> mjx.Model:
+        """The MJX model with this env's fields swapped in."""
+        return state.fields.apply(self.scene.model)
+
+    def observe(self, pstate: physics.PhysicsState, fields: ModelFields) -> heightmap.Heightmap:
+        """Heightmap of a physics state (robot excluded)."""
+        return heightmap.render_from_data(
+            self.render_spec, fields.apply(self.scene.model), pstate.data, self._geom_segid
+        )
+
+    def _home_arm(self, pstate: physics.PhysicsState) -> tuple[physics.PhysicsState, primitives.ArmState]:
+        ids = self.scene.ids
+        q = jnp.asarray(kinematics.HOME_Q, jnp.float32)
+        d = pstate.data
+        qpos = d.qpos.at[ids.arm_qpos_adr].set(q)
+        qvel = d.qvel.at[ids.arm_dof_adr].set(0.0)
+        ctrl = d.ctrl.at[ids.arm_actuators].set(q)
+        pstate = pstate.replace(data=d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        tip, _ = kinematics.forward(q)
+        pose = jnp.concatenate([tip, jnp.array([kinematics.HOME_YAW])]).astype(jnp.float32)
+        return pstate, primitives.ArmState(q_cmd=q, pose_cmd=pose)
+
+    def _empty_info(self) -> dict:
+        z = jnp.float32(0.0)
+        f = jnp.bool_(False)
+        return {
+            "picked": f, "placed": f, "lowered": f, "held_object": jnp.int32(-1),
+            "ik_error": z, "physics_steps": jnp.int32(0), "action_clipped": f,
+            "physics_failed": f,
+        }
+
+    # -- API ---------------------------------------------------------------------------------
+    def reset(self, key: jax.Array) -> EnvState:
+        """A new episode drawn from ``key``."""
+        model = self.scene.model
+        fields = self._default_fields
+        lay, fields = self.layout_fn(key, self.scene, fields)
+        m = fields.apply(model)
+        pstate = physics.init(m)
+        pstate = layout.apply_layout(self.scene, pstate, lay)
+        pstate, arm = self._home_arm(pstate)
+        pstate = physics.forward(m, pstate)
+        if self.config.reset_settle_steps:
+            cfg = dataclasses.replace(self.config.primitive, settle_steps=self.config.reset_settle_steps)
+            pstate, _ = primitives.settle(self.scene, cfg, pstate, arm, m)
+        return EnvState(
+            pstate=pstate, arm=arm, fields=fields, obs=self.observe(pstate, fields),
+            steps=jnp.int32(0), info=self._empty_info(),
+        )
+
+    def step(self, state: EnvState, action: Action) -> EnvState:
+        """Execute one primitive and observe the result.
+
+        ``info`` holds: picked, placed, held_object, lowered (a push lowered some object),
+        ik_error (worst IK error on the path, m), physics_steps, action_clipped, physics_failed
+        (non-finite or exploded state: the caller should end the episode).
+        """
+        action, clipped = clip_action(action)
+        m = self.model_for(state)
+        h = state.obs.height
+        x0, y0 = ws.pixel_to_xy(action.p0[0], action.p0[1])
+        x1, y1 = ws.pixel_to_xy(action.p1[0], action.p1[1])
+        n_bins = jnp.where(action.primitive == PUSH, ws.PUSH_ROTATIONS, ws.PLACE_ROTATIONS)
+        rot = action.rot * (2.0 * jnp.pi / n_bins)
+        pstate, arm, res = primitives.run(
+            self.scene, self.config.primitive, state.pstate, state.arm, action.primitive,
+            jnp.stack([x0, y0]), jnp.stack([x1, y1]), rot,
+            h[action.p0[0], action.p0[1]], h[action.p1[0], action.p1[1]], jnp.max(h), m,
+        )
+        failed = self._physics_failed(pstate)
+        info = {
+            "picked": res.picked, "placed": res.placed, "lowered": res.lowered,
+            "held_object": res.held_object, "ik_error": res.ik_error,
+            "physics_steps": res.physics_steps, "action_clipped": clipped, "physics_failed": failed,
+        }
+        return state.replace(
+            pstate=pstate, arm=arm, obs=self.observe(pstate, state.fields),
+            steps=state.steps + 1, info=info,
+        )
+
+    def _physics_failed(self, pstate: physics.PhysicsState) -> jax.Array:
+        d = pstate.data
+        ids = self.scene.ids
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        far = jnp.any(jnp.linalg.norm(d.xpos[ids.body], axis=-1) > self.config.guard_max_distance)
+        fast = primitives.max_object_speed(self.scene, pstate) > self.config.guard_max_speed
+        return ~finite | far | fast
+
+
+class BatchedEnv:
+    """``Env`` vmapped over a leading batch axis and jitted: the edge where batching is added."""
+
+    def __init__(self, env: Env):
+        self.env = env
+        self._reset = jax.jit(jax.vmap(env.reset))
+        self._step = jax.jit(jax.vmap(env.step))
+
+    def reset(self, keys: jax.Array) -> EnvState:
+        """keys [B, ...] -> batched state."""
+        return self._reset(keys)
+
+    def step(self, state: EnvState, action: Action, check: bool = True) -> EnvState:
+        """Batched step; concrete actions are checked first (``check_action``) unless told not to."""
+        if check and not isinstance(action.primitive, jax.core.Tracer):
+            check_action(action)
+        return self._step(state, action)
+
+
+def blocks_layout(n_active: int, margin: float = 0.05, clearance: float = 0.035) -> LayoutFn:
+    """Layout function: the first ``n_active`` free objects at collision-free random positions in
+    the workspace (``margin`` from its edges), resting flat with random yaw; the rest parked.
+
+    Used by the simulator's tests and benchmarks (a scene of loose 4 cm blocks).
+    """
+
+    def fn(key, scene: Scene, fields: ModelFields):
+        k_xy, k_yaw = jax.random.split(key)
+        ids = scene.ids
+        free = np.nonzero(ids.free)[0][:n_active]
+        if free.size < n_active:
+            raise ValueError(f"blocks_layout({n_active}) needs that many free objects, the scene has {free.size}")
+        lo = jnp.array([ws.X_BOUNDS[0] + margin, ws.Y_BOUNDS[0] + margin])
+        hi = jnp.array([ws.X_BOUNDS[1] - margin, ws.Y_BOUNDS[1] - margin])
+        xy, ok = layout.sample_positions(k_xy, jnp.full(n_active, clearance), lo, hi)
+        base = layout.parked_layout(scene)
+        z = jnp.asarray(ids.park_pos[free, 2], jnp.float32)
+        pos = jnp.where(ok[:, None], jnp.concatenate([xy, z[:, None]], 1), base.pos[free])
+        quat = layout.yaw_quat(jax.random.uniform(k_yaw, (n_active,), minval=-jnp.pi, maxval=jnp.pi))
+        quat = jnp.where(ok[:, None], quat, base.quat[free])
+        return layout.Layout(pos=base.pos.at[free].set(pos), quat=base.quat.at[free].set(quat)), fields
+
+    return fn
