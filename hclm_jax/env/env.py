@@ -210,7 +210,7 @@ class Env:
         z = jnp.float32(0.0)
         f = jnp.bool_(False)
         return {
-            "picked": f, "placed": f, "lowered": f, "held_object": jnp.int32(-1),
+            "picked": f, "placed": f, "lowered": f, "held_object": jnp.int32(-1), "lift_height": z,
             "ik_error": z, "physics_steps": jnp.int32(0), "action_clipped": f,
             "physics_failed": f,
         }
@@ -218,10 +218,13 @@ class Env:
     # -- API ---------------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> EnvState:
         """A new episode drawn from ``key``."""
-        model = self.scene.model
-        fields = self._default_fields
-        lay, fields = self.layout_fn(key, self.scene, fields)
-        m = fields.apply(model)
+        lay, fields = self.layout_fn(key, self.scene, self._default_fields)
+        return self.reset_to(lay, fields)
+
+    def reset_to(self, lay: layout.Layout, fields: ModelFields | None = None) -> EnvState:
+        """An episode starting from a given layout (arm at home); default fields if None."""
+        fields = self._default_fields if fields is None else fields
+        m = fields.apply(self.scene.model)
         pstate = physics.init(m)
         pstate = layout.apply_layout(self.scene, pstate, lay)
         pstate, arm = self._home_arm(pstate)
@@ -237,7 +240,8 @@ class Env:
     def step(self, state: EnvState, action: Action) -> EnvState:
         """Execute one primitive and observe the result.
 
-        ``info`` holds: picked, placed, held_object, lowered (a push lowered some object),
+        ``info`` holds: picked, placed, held_object, lift_height (bottom of the held object above
+        the table at the end of the lift, m), lowered (a push lowered some object),
         ik_error (worst IK error on the path, m), physics_steps, action_clipped, physics_failed
         (non-finite or exploded state: the caller should end the episode).
         """
@@ -256,7 +260,7 @@ class Env:
         failed = self._physics_failed(pstate)
         info = {
             "picked": res.picked, "placed": res.placed, "lowered": res.lowered,
-            "held_object": res.held_object, "ik_error": res.ik_error,
+            "held_object": res.held_object, "lift_height": res.lift_height, "ik_error": res.ik_error,
             "physics_steps": res.physics_steps, "action_clipped": clipped, "physics_failed": failed,
         }
         return state.replace(

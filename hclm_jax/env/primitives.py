@@ -97,6 +97,7 @@ class PrimitiveResult:
     picked: jax.Array  # bool: an object was held after the lift (pick&place)
     placed: jax.Array  # bool: a held object was released at the place point
     held_object: jax.Array  # int32: object index that was picked, -1 if none
+    lift_height: jax.Array  # float: held object's lowest point at the end of the lift (m), 0 if none
     lowered: jax.Array  # bool: some object's top came down by > lowered_threshold (push)
     ik_error: jax.Array  # float: worst tip position error of the IK along the path (m)
     physics_steps: jax.Array  # int32: physics steps taken, settling included
@@ -111,6 +112,7 @@ class _Carry:
     latched: jax.Array
     hang: jax.Array  # held object's lowest point below the tip (m)
     picked: jax.Array
+    lift_height: jax.Array
     placed: jax.Array
     held: jax.Array
     ik_error: jax.Array
@@ -179,7 +181,7 @@ def _segment_ends(cfg: PrimitiveConfig, prim, p0, p1, rot, h0, h1, h_scene, hang
 
 
 def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: ArmState,
-        primitive, p0, p1, rot, h0, h1, h_scene, model=None):
+        primitive, p0, p1, rot, h0, h1, h_scene, model=None, trace: bool = False):
     """Execute one primitive in one world.
 
     Args:
@@ -192,8 +194,9 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
       rot: radians: place rotation of the held object, or push direction.
       h0, h1: heightmap heights (m) at p0 and p1; h_scene: highest point of the heightmap.
       model: the (possibly per-env resized) MJX model; ``scene.model`` if None.
+      trace: also return qpos after every control step, [T, nq] (for movies and debugging).
     Returns:
-      (pstate, arm, PrimitiveResult).
+      (pstate, arm, PrimitiveResult), plus the trace if asked for.
     """
     model = scene.model if model is None else model
     ids = scene.ids
@@ -255,6 +258,8 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
         end_of_lift = (prim == PICK_PLACE) & (seg == 2) & (t == seg_b[2] - 1)
         still = suction.held_object(ids, pst) >= 0
         picked = jnp.where(end_of_lift, still, carry.picked)
+        lift_bottom = object_bottom_heights(scene, pst, model)[jnp.maximum(held, 0)]
+        lift_height = jnp.where(end_of_lift & still, lift_bottom, carry.lift_height)
         new = _Carry(
             pstate=pst,
             arm=ArmState(q_cmd=q, pose_cmd=pose_cmd),
@@ -263,11 +268,12 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
             latched=latched | latch_now,
             hang=hang,
             picked=picked,
+            lift_height=lift_height,
             placed=placed,
             held=held,
             ik_error=jnp.maximum(carry.ik_error, err),
         )
-        return new, None
+        return new, (pst.data.qpos if trace else None)
 
     carry0 = _Carry(
         pstate=pstate,
@@ -277,11 +283,12 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
         latched=jnp.bool_(False),
         hang=jnp.float32(0.0),
         picked=jnp.bool_(False),
+        lift_height=jnp.float32(0.0),
         placed=jnp.bool_(False),
         held=jnp.int32(-1),
         ik_error=jnp.float32(0.0),
     )
-    carry, _ = jax.lax.scan(control, carry0, jnp.arange(n_total))
+    carry, qpos_trace = jax.lax.scan(control, carry0, jnp.arange(n_total))
     # Anything still held (e.g. the place descent never finished) is released before settling.
     pst = suction.release(carry.pstate)
     pst, n_settle = settle(scene, cfg, pst, carry.arm, model)
@@ -293,10 +300,13 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
         picked=carry.picked,
         placed=placed,
         held_object=carry.held,
+        lift_height=carry.lift_height,
         lowered=lowered,
         ik_error=carry.ik_error,
         physics_steps=jnp.int32(n_total * cfg.control_substeps) + n_settle * cfg.control_substeps,
     )
+    if trace:
+        return pst, carry.arm, result, qpos_trace
     return pst, carry.arm, result
 
 

@@ -1,0 +1,230 @@
+"""Typed configuration of HCLM's hierarchical RL (paper sections IV-D to IV-F, V-B; DESIGN section 8).
+
+Every constant the paper leaves open is a field here with a documented default. Each field's
+docstring line says whether the value is the **paper's** or **ours** (chosen here because the
+paper gives none). All dataclasses are frozen and hashable, so they can be passed to ``jit`` as
+static arguments; bad values fail at construction with a ``ValueError`` naming the field.
+
+High-level action indices (the order of DLAN's two high-level Q values) also live here:
+``HIGH_LEVEL_PUSH = 0``, ``HIGH_LEVEL_PICK_PLACE = 1`` (the paper's order {push, pick&place}).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+HIGH_LEVEL_PUSH = 0
+HIGH_LEVEL_PICK_PLACE = 1
+NUM_HIGH_LEVEL_ACTIONS = 2
+
+SEQNormalisation = Literal["peak1", "paper"]
+SEQ_NORMALISATIONS = ("peak1", "paper")
+
+
+def _require(condition: bool, name: str, value, expected: str) -> None:
+    if not condition:
+        raise ValueError(f"{name}={value!r} is invalid: expected {expected}")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class SEQConfig:
+    """Spatially Extended Q-update (paper section IV-E, eqs. Filter, Y_t^u, delta_t^u).
+
+    The region behind the executed push pixel is x in [-k_x, 0], |y| <= k_y (integer pixel
+    offsets in the push's own frame, x along the push), i.e. ``k_x + 1`` by ``2 k_y + 1`` pixels:
+    the paper calls ``k_x`` the region's width, but its inequality ``-k_x <= x <= 0`` holds
+    ``k_x + 1`` integers, and we follow the inequality.
+
+    Attributes:
+      sigma_x: Gaussian std along the push, pixels. Ours: 4.0 (= k_x / 2, so the far end of the
+        region gets exp(-2) = 0.135 of the peak).
+      sigma_y: Gaussian std across the push, pixels. Ours: 1.5 (= k_y / 2, same edge weight).
+      k_x: region length behind the push point, pixels. Ours: 8 (2.5 cm at 3.125 mm/pixel, a
+        sixth of the 15 cm push, so the hypothetical pushes sweep almost the same path).
+      k_y: region half-width, pixels. Ours: 3 (about 1 cm each side, a quarter of a 4 cm block).
+      kappa: degradation factor for the two neighbouring angle bins. Ours: 0.5 (a push 30 deg
+        off still moves the same objects, but less predictably).
+      normalisation: ``"peak1"`` (default, ours): Filter = exp(-x^2/2 sigma_x^2 - y^2/2
+        sigma_y^2), so the executed pixel's target is exactly R_t + gamma eta max Q, the TD
+        target of a plain DQN, and the filter only spreads it, never rescales it. ``"paper"``:
+        the paper's Filter with its 1/(2 pi sigma_x sigma_y) factor, which makes the executed
+        pixel's target R_t / (2 pi sigma_x sigma_y) (0.027 R_t with the defaults) while the
+        bootstrap term stays unscaled, so push rewards would count about 40x less than in the
+        high level; kept for the ablation of that choice.
+    """
+
+    sigma_x: float = 4.0
+    sigma_y: float = 1.5
+    k_x: int = 8
+    k_y: int = 3
+    kappa: float = 0.5
+    normalisation: SEQNormalisation = "peak1"
+
+    def __post_init__(self):
+        _require(_is_real(self.sigma_x) and self.sigma_x > 0, "sigma_x", self.sigma_x, "a float > 0")
+        _require(_is_real(self.sigma_y) and self.sigma_y > 0, "sigma_y", self.sigma_y, "a float > 0")
+        _require(_is_int(self.k_x) and self.k_x >= 0, "k_x", self.k_x, "an int >= 0")
+        _require(_is_int(self.k_y) and self.k_y >= 0, "k_y", self.k_y, "an int >= 0")
+        _require(_is_real(self.kappa) and 0 <= self.kappa <= 1, "kappa", self.kappa, "a float in [0, 1]")
+        _require(self.normalisation in SEQ_NORMALISATIONS, "normalisation", self.normalisation,
+                 f"one of {SEQ_NORMALISATIONS}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplorationConfig:
+    """Epsilon-greedy exploration (paper section IV-F, "Hybrid Training Method").
+
+    Attributes:
+      push_epsilon_start: push-option epsilon at the start of training. Paper: 0.5.
+      push_epsilon_end: push-option epsilon after annealing. Paper: 0.1.
+      push_epsilon_decay_epochs: epochs over which the push epsilon falls linearly from start to
+        end (fractional epochs allowed; constant at ``push_epsilon_end`` afterwards). Ours: 10.0,
+        half of the default 20 epochs, so the second half trains near-greedy pushes. The paper
+        says only "anneal".
+      high_level_epsilon_train: high-level epsilon during training. Paper: 1.0 (the high level
+        explores uniformly and is learned off-policy).
+      high_level_epsilon_eval: high-level epsilon in validation/test. Ours: 0.0 (greedy).
+      push_epsilon_eval: push epsilon in validation/test. Ours: 0.0 (greedy).
+      random_push_on_objects: if True, a random push starts only at a pixel whose height exceeds
+        ``object_height_threshold`` (falls back to any pixel when there is none). Ours: True; a
+        push started on empty table rarely lowers any object, so it is wasted exploration.
+      object_height_threshold: metres above the table that count as "object". Ours: 0.005 (below
+        every object height in the tasks, the thinnest being 1 cm boxes; above rendering noise).
+    """
+
+    push_epsilon_start: float = 0.5
+    push_epsilon_end: float = 0.1
+    push_epsilon_decay_epochs: float = 10.0
+    high_level_epsilon_train: float = 1.0
+    high_level_epsilon_eval: float = 0.0
+    push_epsilon_eval: float = 0.0
+    random_push_on_objects: bool = True
+    object_height_threshold: float = 0.005
+
+    def __post_init__(self):
+        for name in ("push_epsilon_start", "push_epsilon_end", "high_level_epsilon_train",
+                     "high_level_epsilon_eval", "push_epsilon_eval"):
+            value = getattr(self, name)
+            _require(_is_real(value) and 0 <= value <= 1, name, value, "a float in [0, 1]")
+        _require(_is_real(self.push_epsilon_decay_epochs) and self.push_epsilon_decay_epochs >= 0,
+                 "push_epsilon_decay_epochs", self.push_epsilon_decay_epochs, "a float >= 0")
+        _require(isinstance(self.random_push_on_objects, bool), "random_push_on_objects",
+                 self.random_push_on_objects, "a bool")
+        _require(_is_real(self.object_height_threshold) and self.object_height_threshold >= 0,
+                 "object_height_threshold", self.object_height_threshold, "a float >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Proportional prioritized replay (paper section IV-F cites Schaul et al., PER).
+
+    Attributes:
+      buffer_size: transitions kept. Ours: 10_000 (all transitions of the default 20 x 100
+        episodes at about 5 steps each; about 0.5 MB per transition when o_tm1 and o_t are both
+        stored as uint8 RGB + float16 height at 320x160, so about 5 GB).
+      batch_size: transitions per update. Ours: 8 (each one runs DLAN on 12 rotations of o_tm1
+        and of o_t, so 8 transitions are about 200 image passes per update).
+      min_size: transitions required before the first update. Ours: 32.
+      alpha: priority exponent, P(i) = p_i^alpha / sum_k p_k^alpha. Ours: 0.6 (Schaul et al.'s
+        proportional variant).
+      beta_start: importance-sampling exponent at the start. Ours: 0.4 (Schaul et al.).
+      beta_end: importance-sampling exponent at the end of training, annealed linearly over all
+        epochs. Ours: 1.0 (Schaul et al.).
+      priority_eps: added to |TD error| so that no stored transition has zero priority. Ours: 1e-6.
+    """
+
+    buffer_size: int = 10_000
+    batch_size: int = 8
+    min_size: int = 32
+    alpha: float = 0.6
+    beta_start: float = 0.4
+    beta_end: float = 1.0
+    priority_eps: float = 1e-6
+
+    def __post_init__(self):
+        _require(_is_int(self.buffer_size) and self.buffer_size >= 1, "buffer_size", self.buffer_size,
+                 "an int >= 1")
+        _require(_is_int(self.batch_size) and self.batch_size >= 1, "batch_size", self.batch_size,
+                 "an int >= 1")
+        _require(_is_int(self.min_size) and 1 <= self.min_size <= self.buffer_size, "min_size",
+                 self.min_size, f"an int in [1, buffer_size={self.buffer_size}]")
+        _require(_is_real(self.alpha) and self.alpha >= 0, "alpha", self.alpha, "a float >= 0")
+        for name in ("beta_start", "beta_end"):
+            value = getattr(self, name)
+            _require(_is_real(value) and 0 <= value <= 1, name, value, "a float in [0, 1]")
+        _require(_is_real(self.priority_eps) and self.priority_eps >= 0, "priority_eps",
+                 self.priority_eps, "a float >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class HRLConfig:
+    """Hierarchical RL of DLAN with frozen pick/place options (paper sections IV-D to IV-F, V-B).
+
+    Attributes:
+      gamma: discount for both levels (bootstrapped only when R_t > 0 through eta). Ours: 0.5,
+        VPG's value (the push Q-learning SEQ extends); with eta the bootstrap only chains
+        successful steps, and 0.5 keeps Q within about twice the largest reward.
+      tau: TSUS threshold, in epochs (0-based epoch n; stage one while n < tau). Ours: 5, a
+        quarter of the default epochs, by when the push epsilon has fallen halfway.
+      learning_rate: Adam step size for DLAN. Ours: 1e-4 (the Transporter/BC value of DESIGN
+        section 8).
+      huber_delta: Huber loss threshold for both TD losses. Ours: 1.0 (the usual DQN value;
+        rewards lie in [-1, 1]).
+      epochs: training epochs. Ours: 20.
+      episodes_per_epoch: training episodes per epoch. Ours: 100.
+      validation_episodes: episodes on validation seeds after each epoch. Paper: 100.
+      test_episodes: episodes on test seeds for the best checkpoint. Paper: 100.
+      updates_per_step: gradient updates per environment step (per transition added). Ours: 1.
+      target_update_period: gradient updates between hard copies of the online DLAN parameters
+        into the target parameters used for max_a' Q(o_t, a'). Ours: 100. The paper does not say
+        whether it uses a target network.
+      push_reward_weight: W(push) of the STP reward. Paper: 0.75.
+      pick_place_reward_weight: W(pick&place) of the STP reward. Paper: 1.0.
+      seq: SEQ constants.
+      exploration: epsilon schedules.
+      replay: prioritized replay.
+    """
+
+    gamma: float = 0.5
+    tau: int = 5
+    learning_rate: float = 1e-4
+    huber_delta: float = 1.0
+    epochs: int = 20
+    episodes_per_epoch: int = 100
+    validation_episodes: int = 100
+    test_episodes: int = 100
+    updates_per_step: int = 1
+    target_update_period: int = 100
+    push_reward_weight: float = 0.75
+    pick_place_reward_weight: float = 1.0
+    seq: SEQConfig = dataclasses.field(default_factory=SEQConfig)
+    exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+
+    def __post_init__(self):
+        _require(_is_real(self.gamma) and 0 <= self.gamma < 1, "gamma", self.gamma, "a float in [0, 1)")
+        _require(_is_int(self.tau) and self.tau >= 0, "tau", self.tau, "an int >= 0 (epochs)")
+        _require(_is_real(self.learning_rate) and self.learning_rate > 0, "learning_rate",
+                 self.learning_rate, "a float > 0")
+        _require(_is_real(self.huber_delta) and self.huber_delta > 0, "huber_delta", self.huber_delta,
+                 "a float > 0")
+        for name in ("epochs", "episodes_per_epoch", "validation_episodes", "test_episodes",
+                     "updates_per_step", "target_update_period"):
+            value = getattr(self, name)
+            _require(_is_int(value) and value >= 1, name, value, "an int >= 1")
+        for name in ("push_reward_weight", "pick_place_reward_weight"):
+            value = getattr(self, name)
+            _require(_is_real(value) and value > 0, name, value, "a float > 0")
+        for name, kind in (("seq", SEQConfig), ("exploration", ExplorationConfig),
+                           ("replay", ReplayConfig)):
+            value = getattr(self, name)
+            _require(isinstance(value, kind), name, value, f"a {kind.__name__}")
