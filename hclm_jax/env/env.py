@@ -1,4 +1,4 @@
-"""The environment API: pure ``reset(key)`` and ``step(state, action)`` for one world.
+"""The environment API: pure ``reset(key)`` and ``step(state, action)`` for one world of a task.
 
 Batching is added once, at the edge: ``BatchedEnv`` vmaps and jits both. An action is
 (primitive, pixel, pixel, angle bin) in the workspace's pixel coordinates (``workspace``):
@@ -20,9 +20,6 @@ compiled step serves every env of a batch.
 from __future__ import annotations
 
 import dataclasses
-import functools
-from typing import Callable
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,8 +27,10 @@ from flax import struct
 from mujoco import mjx
 
 from hclm_jax import workspace as ws
+from hclm_jax.algorithms.q_targets import stp_reward
 from hclm_jax.env import heightmap, kinematics, layout, physics, primitives
-from hclm_jax.env.scene import Scene
+from hclm_jax.env.scene import Scene, SceneConfig, build_scene
+from hclm_jax.env.task import Task
 
 PUSH, PICK_PLACE = primitives.PUSH, primitives.PICK_PLACE
 PRIMITIVE_NAMES = ("push", "pick_place")
@@ -44,14 +43,18 @@ class EnvConfig:
     Attributes:
       primitive: timing and geometry of the primitives.
       mat_rgb: colour of the workspace mat in the heightmap.
-      reset_settle_steps: control steps of settling after a reset (0: the layout is at rest).
+      success_threshold: progress above this ends the episode as a success (DESIGN: 0.99).
+      push_reward_weight: W(push) of the STP reward (paper section IV-D: 0.75).
+      pick_place_reward_weight: W(pick&place) of the STP reward (paper: 1).
       guard_max_speed: an object faster than this (m/s) marks the physics as failed.
       guard_max_distance: an object farther than this (m) from the origin marks it failed.
     """
 
     primitive: primitives.PrimitiveConfig = primitives.PrimitiveConfig()
     mat_rgb: tuple[int, int, int] = heightmap.DEFAULT_MAT_RGB
-    reset_settle_steps: int = 0
+    success_threshold: float = 0.99
+    push_reward_weight: float = 0.75
+    pick_place_reward_weight: float = 1.0
     guard_max_speed: float = 10.0
     guard_max_distance: float = 5.0
 
@@ -104,6 +107,11 @@ class EnvState:
       arm: commanded arm (joint targets and the tip pose they were solved for).
       fields: per-env model fields.
       obs: heightmap after the last reset or step.
+      goal: the task's goal pytree for this episode.
+      progress: float32 task progress in [0, 1].
+      reward: float32 STP reward of the last step (0 after reset).
+      done: bool, the episode has ended (success, max steps, failure or physics failure).
+      success: bool, progress passed the success threshold.
       steps: int32 number of primitives executed since reset.
       info: flat dict of scalars from the last step (see ``Env.step``).
     """
@@ -112,13 +120,13 @@ class EnvState:
     arm: primitives.ArmState
     fields: ModelFields
     obs: heightmap.Heightmap
+    goal: object
+    progress: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    success: jax.Array
     steps: jax.Array
     info: dict
-
-
-# A layout function draws the initial poses (and may resize/recolour objects) of one episode:
-# (key, scene, default fields) -> (Layout, ModelFields).
-LayoutFn = Callable[[jax.Array, Scene, ModelFields], tuple[layout.Layout, ModelFields]]
 
 
 def check_action(action: Action) -> None:
@@ -160,23 +168,26 @@ def clip_action(action: Action) -> tuple[Action, jax.Array]:
 
 
 class Env:
-    """One world of a scene; all methods are pure functions of their arguments.
+    """One world of a task; all methods are pure functions of their arguments.
 
     Args:
-      scene: the compiled scene.
-      layout_fn: draws each episode's initial layout (see ``LayoutFn``).
+      task: the task (object pool, layouts, progress, oracle).
       config: environment settings; ``EnvConfig()`` if None.
-      max_half_extent: [G] or [G, 3] bound on each geom's half sizes over all episodes (for the
-        heightmap's windows); the model's own sizes if None.
+      scene_config: physics settings of the scene; ``SceneConfig()`` if None.
+      scene: an already built scene for ``task.pool`` (built from it if None).
     """
 
-    def __init__(self, scene: Scene, layout_fn: LayoutFn, config: EnvConfig | None = None,
-                 max_half_extent=None):
-        self.scene = scene
-        self.layout_fn = layout_fn
+    def __init__(self, task: Task, config: EnvConfig | None = None,
+                 scene_config: SceneConfig | None = None, scene: Scene | None = None):
+        self.task = task
+        self.scene = build_scene(task.pool, scene_config) if scene is None else scene
         self.config = EnvConfig() if config is None else config
+        scene = self.scene
         ids = scene.ids
-        bound = np.asarray(scene.mj_model.geom_size) if max_half_extent is None else np.asarray(max_half_extent)
+        bound = np.array(scene.mj_model.geom_size, dtype=np.float64)
+        for template, extent in (task.max_half_extent or {}).items():
+            for obj in ids.objects_of(template):
+                bound[ids.object_geoms[obj]] = np.maximum(bound[ids.object_geoms[obj]], extent)
         self.render_spec = heightmap.make_render_spec(
             ids.rendered_geoms, bound[ids.rendered_geoms], mat_rgb=self.config.mat_rgb
         )
@@ -206,7 +217,8 @@ class Env:
         pose = jnp.concatenate([tip, jnp.array([kinematics.HOME_YAW])]).astype(jnp.float32)
         return pstate, primitives.ArmState(q_cmd=q, pose_cmd=pose)
 
-    def _empty_info(self) -> dict:
+    @staticmethod
+    def _empty_info() -> dict:
         z = jnp.float32(0.0)
         f = jnp.bool_(False)
         return {
@@ -218,10 +230,10 @@ class Env:
     # -- API ---------------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> EnvState:
         """A new episode drawn from ``key``."""
-        lay, fields = self.layout_fn(key, self.scene, self._default_fields)
-        return self.reset_to(lay, fields)
+        lay, fields, goal = self.task.init(key, self.scene, self._default_fields)
+        return self.reset_to(lay, fields, goal)
 
-    def reset_to(self, lay: layout.Layout, fields: ModelFields | None = None) -> EnvState:
+    def reset_to(self, lay: layout.Layout, fields: ModelFields | None = None, goal=()) -> EnvState:
         """An episode starting from a given layout (arm at home); default fields if None."""
         fields = self._default_fields if fields is None else fields
         m = fields.apply(self.scene.model)
@@ -229,11 +241,14 @@ class Env:
         pstate = layout.apply_layout(self.scene, pstate, lay)
         pstate, arm = self._home_arm(pstate)
         pstate = physics.forward(m, pstate)
-        if self.config.reset_settle_steps:
-            cfg = dataclasses.replace(self.config.primitive, settle_steps=self.config.reset_settle_steps)
+        if self.task.reset_settle_steps:
+            cfg = dataclasses.replace(self.config.primitive, settle_steps=self.task.reset_settle_steps)
             pstate, _ = primitives.settle(self.scene, cfg, pstate, arm, m)
+        progress = self.task.progress(self.scene, pstate, fields, goal)
         return EnvState(
-            pstate=pstate, arm=arm, fields=fields, obs=self.observe(pstate, fields),
+            pstate=pstate, arm=arm, fields=fields, obs=self.observe(pstate, fields), goal=goal,
+            progress=jnp.asarray(progress, jnp.float32), reward=jnp.float32(0.0),
+            done=jnp.bool_(False), success=progress > self.config.success_threshold,
             steps=jnp.int32(0), info=self._empty_info(),
         )
 
@@ -243,7 +258,10 @@ class Env:
         ``info`` holds: picked, placed, held_object, lift_height (bottom of the held object above
         the table at the end of the lift, m), lowered (a push lowered some object),
         ik_error (worst IK error on the path, m), physics_steps, action_clipped, physics_failed
-        (non-finite or exploded state: the caller should end the episode).
+        (non-finite or exploded state: ends the episode), task_failed (unrecoverable),
+        action_succeeded (push: lowered an object; pick&place: progress went up).
+        The STP reward (paper section IV-D) is ``progress_t - progress_tm1`` when progress fell,
+        else W(a) if the action succeeded, else 0.
         """
         action, clipped = clip_action(action)
         m = self.model_for(state)
@@ -258,14 +276,24 @@ class Env:
             h[action.p0[0], action.p0[1]], h[action.p1[0], action.p1[1]], jnp.max(h), m,
         )
         failed = self._physics_failed(pstate)
+        progress = jnp.asarray(self.task.progress(self.scene, pstate, state.fields, state.goal), jnp.float32)
+        is_push = action.primitive == PUSH
+        ok = jnp.where(is_push, res.lowered, progress > state.progress)
+        reward = stp_reward(state.progress, progress, is_push, ok,
+                            self.config.push_reward_weight, self.config.pick_place_reward_weight)
+        success = progress > self.config.success_threshold
+        steps = state.steps + 1
+        task_failed = self.task.failed(self.scene, pstate, state.goal)
+        done = success | (steps >= self.task.max_steps) | task_failed | failed
         info = {
             "picked": res.picked, "placed": res.placed, "lowered": res.lowered,
             "held_object": res.held_object, "lift_height": res.lift_height, "ik_error": res.ik_error,
             "physics_steps": res.physics_steps, "action_clipped": clipped, "physics_failed": failed,
+            "task_failed": task_failed, "action_succeeded": ok,
         }
         return state.replace(
-            pstate=pstate, arm=arm, obs=self.observe(pstate, state.fields),
-            steps=state.steps + 1, info=info,
+            pstate=pstate, arm=arm, obs=self.observe(pstate, state.fields), progress=progress,
+            reward=reward, done=done, success=success, steps=steps, info=info,
         )
 
     def _physics_failed(self, pstate: physics.PhysicsState) -> jax.Array:
@@ -294,29 +322,3 @@ class BatchedEnv:
         if check and not isinstance(action.primitive, jax.core.Tracer):
             check_action(action)
         return self._step(state, action)
-
-
-def blocks_layout(n_active: int, margin: float = 0.05, clearance: float = 0.035) -> LayoutFn:
-    """Layout function: the first ``n_active`` free objects at collision-free random positions in
-    the workspace (``margin`` from its edges), resting flat with random yaw; the rest parked.
-
-    Used by the simulator's tests and benchmarks (a scene of loose 4 cm blocks).
-    """
-
-    def fn(key, scene: Scene, fields: ModelFields):
-        k_xy, k_yaw = jax.random.split(key)
-        ids = scene.ids
-        free = np.nonzero(ids.free)[0][:n_active]
-        if free.size < n_active:
-            raise ValueError(f"blocks_layout({n_active}) needs that many free objects, the scene has {free.size}")
-        lo = jnp.array([ws.X_BOUNDS[0] + margin, ws.Y_BOUNDS[0] + margin])
-        hi = jnp.array([ws.X_BOUNDS[1] - margin, ws.Y_BOUNDS[1] - margin])
-        xy, ok = layout.sample_positions(k_xy, jnp.full(n_active, clearance), lo, hi)
-        base = layout.parked_layout(scene)
-        z = jnp.asarray(ids.park_pos[free, 2], jnp.float32)
-        pos = jnp.where(ok[:, None], jnp.concatenate([xy, z[:, None]], 1), base.pos[free])
-        quat = layout.yaw_quat(jax.random.uniform(k_yaw, (n_active,), minval=-jnp.pi, maxval=jnp.pi))
-        quat = jnp.where(ok[:, None], quat, base.quat[free])
-        return layout.Layout(pos=base.pos.at[free].set(pos), quat=base.quat.at[free].set(quat)), fields
-
-    return fn
