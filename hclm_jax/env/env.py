@@ -263,6 +263,13 @@ class Env:
         The STP reward (paper section IV-D) is ``progress_t - progress_tm1`` when progress fell,
         else W(a) if the action succeeded, else 0.
         """
+        return self._step(state, action, trace=False)
+
+    def step_with_trace(self, state: EnvState, action: Action):
+        """``step`` that also returns qpos after every control step, [T, nq] (for movies)."""
+        return self._step(state, action, trace=True)
+
+    def _step(self, state: EnvState, action: Action, trace: bool):
         action, clipped = clip_action(action)
         m = self.model_for(state)
         h = state.obs.height
@@ -270,11 +277,13 @@ class Env:
         x1, y1 = ws.pixel_to_xy(action.p1[0], action.p1[1])
         n_bins = jnp.where(action.primitive == PUSH, ws.PUSH_ROTATIONS, ws.PLACE_ROTATIONS)
         rot = action.rot * (2.0 * jnp.pi / n_bins)
-        pstate, arm, res = primitives.run(
+        out = primitives.run(
             self.scene, self.config.primitive, state.pstate, state.arm, action.primitive,
             jnp.stack([x0, y0]), jnp.stack([x1, y1]), rot,
             h[action.p0[0], action.p0[1]], h[action.p1[0], action.p1[1]], jnp.max(h), m,
+            trace=trace,
         )
+        pstate, arm, res = out[:3]
         failed = self._physics_failed(pstate)
         progress = jnp.asarray(self.task.progress(self.scene, pstate, state.fields, state.goal), jnp.float32)
         is_push = action.primitive == PUSH
@@ -291,10 +300,11 @@ class Env:
             "physics_steps": res.physics_steps, "action_clipped": clipped, "physics_failed": failed,
             "task_failed": task_failed, "action_succeeded": ok,
         }
-        return state.replace(
+        new = state.replace(
             pstate=pstate, arm=arm, obs=self.observe(pstate, state.fields), progress=progress,
             reward=reward, done=done, success=success, steps=steps, info=info,
         )
+        return (new, out[3]) if trace else new
 
     def _physics_failed(self, pstate: physics.PhysicsState) -> jax.Array:
         d = pstate.data
