@@ -53,15 +53,18 @@ def random_actions(key, obs):
     return jax.vmap(one)(keys, obs.segmentation)
 
 
-def bench_env(batch_sizes, n_blocks: int, iters: int, out):
+def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | None = None):
     import jax
     import numpy as np
 
     from hclm_jax.env import env as E
     from hclm_jax.env import heightmap
+    from hclm_jax.env.scene import SceneConfig
     from hclm_jax.env.task import BlocksTask
 
-    env = E.Env(BlocksTask(n_blocks=n_blocks))
+    scene_config = SceneConfig() if timestep is None else SceneConfig(
+        timestep=timestep, contact_solref=max(SceneConfig.contact_solref, 2 * timestep))
+    env = E.Env(BlocksTask(n_blocks=n_blocks), scene_config=scene_config)
     reset = jax.jit(jax.vmap(env.reset))
     step = jax.jit(jax.vmap(env.step))
     acts = jax.jit(random_actions)
@@ -110,7 +113,7 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out):
                 "physics_steps_per_primitive": phys, "sim_seconds_per_primitive": phys * dt,
                 "compile_reset_s": t_reset, "compile_step_s": t_step,
                 "peak_memory_mb": _peak_memory_bytes() / 2**20, "iters": iters,
-                "physics_failed_envs": failed,
+                "physics_failed_envs": failed, "timestep": dt,
             }
         except Exception as e:  # noqa: BLE001  (report OOM and go on with the next size)
             msg = str(e).splitlines()[0][:200]
@@ -135,6 +138,8 @@ def main(argv=None):
     p.add_argument("--blocks", type=int, default=12, help="loose 4 cm blocks in the scene (default 12)")
     p.add_argument("--iters", type=int, default=5, help="timed steps per batch size (default 5)")
     p.add_argument("--out", default=None, help="append JSON lines here")
+    p.add_argument("--timestep", type=float, default=None,
+                   help="physics timestep in s (default: SceneConfig's 0.005; contact solref >= 2 dt)")
     args = p.parse_args(argv)
     try:
         sizes = [int(s) for s in args.batch_sizes.split(",") if s.strip()]
@@ -145,7 +150,9 @@ def main(argv=None):
     if args.blocks < 1 or args.iters < 1:
         p.error("--blocks and --iters must be >= 1")
     runtime.enable_compilation_cache()
-    bench_env(sizes, args.blocks, args.iters, args.out)
+    if args.timestep is not None and not 0 < args.timestep <= 0.01:
+        p.error("--timestep must be in (0, 0.01] (the servos are unstable beyond 0.01 s)")
+    bench_env(sizes, args.blocks, args.iters, args.out, args.timestep)
 
 
 if __name__ == "__main__":

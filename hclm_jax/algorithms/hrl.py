@@ -1,0 +1,328 @@
+"""HCLM's hierarchical RL update of DLAN as pure functions (paper sections IV-E, IV-F; DESIGN 8).
+
+Module-level, pure and jittable (brax / purejaxrl style; bind the config with
+``functools.partial`` or pass it as the static ``config`` argument):
+
+- ``init_train_state(key, config, example_obs)``: ``HRLTrainState`` (online and target DLAN
+  params, frozen CLIP batch statistics, Adam state with the CLIP trunk frozen, step).
+- ``hrl_loss(params, target_params, batch_stats, batch, epoch, config)``: loss, aux.
+- ``update_step(state, batch, epoch, config)``: one gradient step, the hard target update and
+  new replay priorities (jitted, ``config`` static).
+- ``act(variables, key, obs, epsilon_high, epsilon_push, config)``: batched epsilon-greedy
+  high-level action and push.
+
+Loss of one transition i (o_tm1, a^H, push (k, u, v), Psi, r_t, done_t, o_t), weighted by its
+PER importance weight w_i and averaged over the batch B:
+
+    L = (1 / B) sum_i w_i [ X(a_i) L_u,i + P(a_i, r_i, n) H(delta_H,i) ]
+
+- L_u (``q_targets.push_loss``): Huber loss of Q_u(o_tm1) against the SEQ target
+  (``q_targets.seq_target``) over the SEQ region, averaged over its pixels; X(a) = 1 only for
+  push transitions, so pick&place transitions give the push branch no gradient. The bootstrap
+  max_a' Q_u(o_t, a') is the max of the TARGET network's push maps of o_t over valid map pixels
+  (``dlan.valid_push_mask``: pixels that show the image, not padding); the SEQ mask is also
+  restricted to valid pixels (padding pixels are never executed, so they carry no loss).
+- H(delta_H) (``q_targets.high_level_loss``): Huber loss of Q_H(o_tm1, a^H) against
+  y^H = r + gamma eta (1 - done) max_a' Q_H(o_t, a') (target network), gated by TSUS
+  (``q_targets.tsus_gate``: before epoch tau only successful pushes update the high level;
+  afterwards all greedy pushes and the successful random ones; pick&place always).
+- Priorities (returned, for ``replay.update_priorities``, which adds its ``priority_eps``):
+  ``X(a) |delta_u| + P |delta_H|`` with delta_u the push TD error at the executed pixel
+  (``q_targets.push_td_error``); >= 0 and finite.
+
+Push coordinates in batches and actions are in DLAN's push-map frame ([K, S, S], see
+``networks.dlan``); ``act`` also returns the image pixel of each push for the environment.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, NamedTuple
+
+import chex
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from hclm_jax.algorithms import bc, exploration, q_targets
+from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PUSH, HRLConfig
+from hclm_jax.networks import dlan, two_stream
+from hclm_jax.networks.dlan import DLAN, DLANConfig
+from hclm_jax.workspace import DEPTH_MEAN, DEPTH_STD
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class HRLTrainConfig:
+    """What the update needs: the network and the algorithm (frozen, hashable: a static arg).
+
+    Attributes:
+      dlan: DLAN architecture.
+      hrl: HRL constants (gamma, tau, learning_rate, huber_delta, target_update_period, SEQ,
+        exploration, replay).
+    """
+
+    dlan: DLANConfig = dataclasses.field(default_factory=DLANConfig)
+    hrl: HRLConfig = dataclasses.field(default_factory=HRLConfig)
+
+    def __post_init__(self):
+        if not isinstance(self.dlan, DLANConfig):
+            raise ValueError(f"HRLTrainConfig.dlan must be a DLANConfig, got {self.dlan!r}")
+        if not isinstance(self.hrl, HRLConfig):
+            raise ValueError(f"HRLTrainConfig.hrl must be an HRLConfig, got {self.hrl!r}")
+
+
+@flax.struct.dataclass
+class HRLTrainState:
+    """Training state of DLAN.
+
+    Attributes:
+      params: online DLAN params (Flax "params" collection).
+      target_params: target copy, refreshed every ``hrl.target_update_period`` updates.
+      batch_stats: non-trainable collections other than params (the CLIP trunk's batch norm
+        statistics, loaded and never updated); {} without CLIP.
+      opt_state: Adam state (``bc.make_optimizer``: none for the frozen CLIP trunk).
+      step: [] int32, gradient updates done.
+    """
+
+    params: Any
+    target_params: Any
+    batch_stats: Any
+    opt_state: Any
+    step: Array
+
+    @property
+    def variables(self) -> dict:
+        """Online Flax variables, e.g. for ``act``."""
+        return {"params": self.params, **self.batch_stats}
+
+    @property
+    def target_variables(self) -> dict:
+        return {"params": self.target_params, **self.batch_stats}
+
+
+@flax.struct.dataclass
+class HRLBatch:
+    """B transitions (network inputs from ``workspace.network_input``).
+
+    Attributes:
+      obs_tm1: [B, H, W, 6] float32 observation acted in.
+      a_high: [B] int32 high-level action (``HIGH_LEVEL_PUSH`` / ``HIGH_LEVEL_PICK_PLACE``).
+      push_k, push_u, push_v: [B] int32 executed push in the push-map frame (bin k, pixel (u, v)
+        of map k); ignored for pick&place transitions (any in-map value, e.g. 0).
+      is_random_push: [B] bool, the push was chosen by exploration (1 - Psi(a)).
+      r_t: [B] float32 STP reward.
+      done_t: [B] bool, o_t is terminal.
+      obs_t: [B, H, W, 6] float32 next observation.
+      weights: [B] float32 PER importance weights (ones without PER).
+    """
+
+    obs_tm1: Array
+    a_high: Array
+    push_k: Array
+    push_u: Array
+    push_v: Array
+    is_random_push: Array
+    r_t: Array
+    done_t: Array
+    obs_t: Array
+    weights: Array
+
+
+class HRLAction(NamedTuple):
+    """Batched decision of ``act`` ([B] leaves).
+
+    Attributes:
+      high: ``exploration.HighLevelChoice`` (action, is_random).
+      push: ``exploration.PushChoice`` (k, u, v in the push-map frame, is_random: TSUS's 1 - Psi).
+      pixel: [B, 2] int32 image pixel (row, col) where the push starts: ``Action.p0``.
+      rot: [B] int32 push bin of K (= push.k): ``Action.rot``.
+      q_high: [B, 2] high-level Q values (for logging).
+    """
+
+    high: exploration.HighLevelChoice
+    push: exploration.PushChoice
+    pixel: Array
+    rot: Array
+    q_high: Array
+
+
+def make_optimizer(config: HRLTrainConfig, params) -> optax.GradientTransformation:
+    """Adam(``hrl.learning_rate``) with the CLIP trunk frozen (``bc.make_optimizer``)."""
+    return bc.make_optimizer(config.hrl.learning_rate, params)
+
+
+def init_train_state(key: Array, config: HRLTrainConfig, example_obs: Array,
+                     variables: dict | None = None) -> HRLTrainState:
+    """Initial ``HRLTrainState``.
+
+    Args:
+      key: PRNG key for ``DLAN.init`` (unused when ``variables`` is given).
+      config: network and algorithm.
+      example_obs: [B, H, W, 6] (shape only).
+      variables: optional ready Flax variables of ``DLAN(config.dlan)`` (e.g. a checkpoint, or a
+        fast NumPy init in tests); otherwise ``DLAN.init`` under jit, then the CLIP weights of
+        ``config.dlan.two_stream.clip_weights`` when ``use_clip``.
+    """
+    if variables is None:
+        variables = dict(jax.jit(DLAN(config.dlan).init)(key, jnp.zeros_like(example_obs)))
+        if config.dlan.two_stream.use_clip:
+            variables = two_stream.load_clip_weights(variables, config.dlan.two_stream)
+    params = variables["params"]
+    rest = {k: v for k, v in variables.items() if k != "params"}
+    opt_state = make_optimizer(config, params).init(params)
+    return HRLTrainState(params=params, target_params=jax.tree_util.tree_map(jnp.copy, params),
+                         batch_stats=rest, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
+
+
+def _apply(params, batch_stats, obs, config: HRLTrainConfig) -> dlan.DLANOutput:
+    return DLAN(config.dlan).apply({"params": params, **batch_stats}, obs)
+
+
+def _transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, k, u, v, a_high, is_random,
+                      r_t, done_t, epoch, *, valid, config: HRLTrainConfig):
+    """Losses and TD errors of one transition (unbatched; ``hrl_loss`` vmaps it)."""
+    hrl = config.hrl
+    chex.assert_rank([q_push_tm1, q_high_tm1, q_push_t, q_high_t], [3, 1, 3, 1])
+    is_push = a_high == HIGH_LEVEL_PUSH
+    max_q_t = jnp.max(jnp.where(valid, q_push_t, -jnp.inf))
+    target, mask = q_targets.seq_target(k, u, v, r_t, max_q_t, done_t,
+                                        map_shape=config.dlan.map_shape, gamma=hrl.gamma,
+                                        config=hrl.seq)
+    mask = mask * valid
+    loss_push = q_targets.push_loss(q_push_tm1, target, mask, is_push, hrl.huber_delta)
+    td_push = jnp.where(is_push, q_targets.push_td_error(q_push_tm1, target, k, u, v), 0.0)
+    gate = q_targets.tsus_gate(epoch, jnp.asarray(hrl.tau), is_push, is_random, r_t)
+    loss_high = q_targets.high_level_loss(q_high_tm1, a_high, r_t, done_t, q_high_t, gate,
+                                          hrl.gamma, hrl.huber_delta)
+    td_high = q_targets.high_level_td_error(q_high_tm1, a_high, r_t, done_t, q_high_t, hrl.gamma)
+    return loss_push, loss_high, td_push, td_high, gate, is_push
+
+
+def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
+             config: HRLTrainConfig) -> tuple[Array, dict]:
+    """HRL loss of a batch (module docstring) -> (loss [], aux).
+
+    Args:
+      params: online DLAN params (differentiated).
+      target_params: target DLAN params (no gradient).
+      batch_stats: the other variable collections (``HRLTrainState.batch_stats``).
+      batch: ``HRLBatch`` of B transitions.
+      epoch: [] int, 0-based training epoch n (TSUS).
+      config: network and algorithm.
+    Returns:
+      loss: [] float32.
+      aux: dict with ``priorities`` [B], ``td_push`` [B], ``td_high`` [B], ``gate`` [B],
+        ``loss_push`` [] and ``loss_high`` [] (weighted means over the batch), ``q_high`` [B, 2],
+        ``q_push_max`` [B] (max valid online push Q of o_tm1).
+    """
+    b = batch.a_high.shape[0]
+    chex.assert_shape([batch.a_high, batch.push_k, batch.push_u, batch.push_v,
+                       batch.is_random_push, batch.r_t, batch.done_t, batch.weights], (b,))
+    online = _apply(params, batch_stats, batch.obs_tm1, config)
+    target = jax.lax.stop_gradient(_apply(target_params, batch_stats, batch.obs_t, config))
+    valid = dlan.valid_push_mask(config.dlan)
+    terms = jax.vmap(functools.partial(_transition_terms, valid=valid, config=config),
+                     in_axes=(0,) * 11 + (None,))(
+        online.q_push, online.q_high, target.q_push, target.q_high, batch.push_k.astype(jnp.int32),
+        batch.push_u.astype(jnp.int32), batch.push_v.astype(jnp.int32),
+        batch.a_high.astype(jnp.int32), batch.is_random_push, batch.r_t, batch.done_t,
+        jnp.asarray(epoch, jnp.int32))
+    loss_push, loss_high, td_push, td_high, gate, is_push = terms
+    w = jax.lax.stop_gradient(batch.weights.astype(jnp.float32))
+    loss = jnp.mean(w * (loss_push + loss_high))
+    priorities = jax.lax.stop_gradient(
+        jnp.where(is_push, jnp.abs(td_push), 0.0) + gate * jnp.abs(td_high))
+    q_push_max = jnp.max(jnp.where(valid, online.q_push, -jnp.inf), axis=(1, 2, 3))
+    aux = {"priorities": priorities, "td_push": td_push, "td_high": td_high, "gate": gate,
+           "loss_push": jnp.mean(w * loss_push), "loss_high": jnp.mean(w * loss_high),
+           "q_high": online.q_high, "q_push_max": jax.lax.stop_gradient(q_push_max),
+           "is_push": is_push}
+    return loss, aux
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def update_step(state: HRLTrainState, batch: HRLBatch, epoch: Array, config: HRLTrainConfig
+                ) -> tuple[HRLTrainState, dict, Array]:
+    """One Adam step on ``hrl_loss``, then the hard target update.
+
+    The target params become the online params after every ``hrl.target_update_period``-th
+    update (``optax.periodic_update`` on the new step count), i.e. after updates N, 2N, ...
+
+    Returns:
+      (new state, metrics: flat dict of [] float32 ``train/...``, priorities [B] >= 0).
+    """
+    grad_fn = jax.grad(hrl_loss, has_aux=True)
+    grads, aux = grad_fn(state.params, state.target_params, state.batch_stats, batch, epoch, config)
+    loss = aux["loss_push"] + aux["loss_high"]
+    updates, opt_state = make_optimizer(config, state.params).update(grads, state.opt_state,
+                                                                     state.params)
+    params = optax.apply_updates(state.params, updates)
+    step = state.step + 1
+    target_params = optax.periodic_update(params, state.target_params, step,
+                                          config.hrl.target_update_period)
+    n_push = jnp.sum(aux["is_push"].astype(jnp.float32))
+    metrics = {
+        "train/loss": loss,
+        "train/loss_push": aux["loss_push"],
+        "train/loss_high": aux["loss_high"],
+        "train/grad_norm": optax.tree.norm(grads),
+        "train/push_fraction": n_push / aux["is_push"].shape[0],
+        "train/tsus_gate_mean": jnp.mean(aux["gate"]),
+        "train/abs_td_push": jnp.sum(jnp.abs(aux["td_push"])) / jnp.maximum(n_push, 1.0),
+        "train/abs_td_high": jnp.mean(jnp.abs(aux["td_high"])),
+        "train/q_high_mean": jnp.mean(aux["q_high"]),
+        "train/q_push_max": jnp.mean(aux["q_push_max"]),
+    }
+    new_state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
+                              step=step)
+    return new_state, metrics, aux["priorities"]
+
+
+def _decide(key, q_push, q_high, height, epsilon_high, epsilon_push, *, valid,
+            config: HRLTrainConfig) -> tuple[exploration.HighLevelChoice, exploration.PushChoice]:
+    key_high, key_push = jax.random.split(key)
+    high = exploration.select_high_level(key_high, q_high, epsilon_high)
+    exp_cfg = config.hrl.exploration
+    allowed = valid
+    if exp_cfg.random_push_on_objects:
+        heights = dlan.image_to_push_frames(height, config.dlan, 0.0)
+        allowed = valid & exploration.object_mask(heights, exp_cfg.object_height_threshold)
+        # No object anywhere: random pushes anywhere in the image (not in the padding).
+        allowed = jnp.where(jnp.any(allowed), allowed, valid)
+    push = exploration.select_push(key_push, jnp.where(valid, q_push, -jnp.inf), epsilon_push,
+                                   allowed)
+    return high, push
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def act(variables: dict, key: Array, obs: Array, epsilon_high: Array, epsilon_push: Array,
+        config: HRLTrainConfig) -> HRLAction:
+    """Epsilon-greedy decisions for a batch of observations (greedy when both epsilons are 0).
+
+    The greedy push is the argmax of DLAN's push maps over valid map pixels (those showing the
+    image); random pushes start on object pixels when ``exploration.random_push_on_objects``
+    (heights recovered from the input's height channel), else anywhere in the image.
+
+    Args:
+      variables: online Flax variables (``HRLTrainState.variables``).
+      key: PRNG key (split per observation).
+      obs: [B, H, W, 6] network input.
+      epsilon_high, epsilon_push: [] exploration probabilities.
+      config: network and algorithm.
+    Returns:
+      ``HRLAction`` with [B] leaves.
+    """
+    out = DLAN(config.dlan).apply(variables, obs)
+    height = obs[..., 3] * DEPTH_STD + DEPTH_MEAN  # undo workspace.normalize_height
+    keys = jax.random.split(key, obs.shape[0])
+    valid = dlan.valid_push_mask(config.dlan)
+    high, push = jax.vmap(functools.partial(_decide, valid=valid, config=config),
+                          in_axes=(0, 0, 0, 0, None, None))(
+        keys, out.q_push, out.q_high, height, jnp.asarray(epsilon_high, jnp.float32),
+        jnp.asarray(epsilon_push, jnp.float32))
+    row, col, _ = dlan.map_to_image_pixel(push.k, push.u, push.v, config.dlan)
+    return HRLAction(high=high, push=push, pixel=jnp.stack([row, col], axis=-1), rot=push.k,
+                     q_high=out.q_high)

@@ -1,0 +1,134 @@
+"""DLAN: shapes, the push-map frame, the high level reads only the unrotated input; GR-ConvNet."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hclm_jax import workspace
+from hclm_jax.algorithms import q_targets
+from hclm_jax.networks import dlan, two_stream
+from hclm_jax.networks.grconvnet import GRConvNet, GRConvNetConfig
+from hclm_jax.networks.two_stream import TwoStreamConfig
+
+TINY = dlan.DLANConfig(
+    two_stream=TwoStreamConfig(use_clip=False, rgb_width=2, decoder_width=4, depth_width=2),
+    image_shape=(32, 16), n_rotations=12, high_width=4, high_hidden=8)
+
+
+def fast_init(module, *args, seed=0, method=None):
+    """Variables from NumPy (He-normal kernels, zero biases): ``module.init`` compiles one
+    sampler per parameter, tens of seconds on this CPU."""
+    rng = np.random.default_rng(seed)
+    shapes = jax.eval_shape(lambda k, *a: module.init(k, *a, method=method), jax.random.key(0), *args)
+
+    def leaf(path, s):
+        name = jax.tree_util.keystr(path)
+        if "kernel" in name:
+            fan_in = np.prod(s.shape[:-1])
+            return jnp.asarray(rng.normal(size=s.shape) * np.sqrt(2.0 / fan_in), s.dtype)
+        if "scale" in name or "var" in name:
+            return jnp.ones(s.shape, s.dtype)
+        return jnp.zeros(s.shape, s.dtype)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    net = dlan.DLAN(TINY)
+    x = jax.random.normal(jax.random.key(0), (2, 32, 16, 6))
+    return net, fast_init(net, x), x
+
+
+def test_full_size_shapes_and_frozen_clip():
+    cfg = dlan.DLANConfig()
+    assert cfg.map_shape == (12, 320, 320) and cfg.padding == ((0, 0), (80, 80))
+    x = jax.ShapeDtypeStruct((2, *workspace.IMAGE_SHAPE, 6), jnp.float32)
+    net = dlan.DLAN(cfg)
+    v = jax.eval_shape(net.init, jax.random.key(0), x)
+    out = jax.eval_shape(net.apply, v, x)
+    assert out.q_push.shape == (2, 12, 320, 320) and out.q_high.shape == (2, 2)
+    assert jax.eval_shape(lambda v, x: net.apply(v, x, method=net.q_high_only), v, x).shape == (2, 2)
+    assert set(v["params"]) == {"fcn", "high_level"}
+    frozen = jax.tree_util.tree_leaves(two_stream.frozen_mask(v["params"]))
+    n_frozen = sum(int(np.prod(p.shape)) for p, f in zip(jax.tree_util.tree_leaves(v["params"]), frozen) if f)
+    assert n_frozen == 23_527_264  # one RN50 trunk, shared by both branches
+    # Diagonal padding keeps every image pixel in every bin.
+    diag = dlan.DLANConfig(padded_side=dlan.diagonal_side(workspace.IMAGE_SHAPE))
+    assert diag.side == 358
+    assert bool(jnp.all(jnp.sum(dlan.valid_push_mask(diag), axis=(1, 2)) >= 320 * 160 * 0.99))
+
+
+def test_tiny_forward(tiny):
+    net, v, x = tiny
+    out = jax.jit(net.apply)(v, x)
+    assert out.q_push.shape == (2, 12, 32, 32) and out.q_high.shape == (2, 2)
+    assert bool(jnp.all(jnp.isfinite(out.q_push))) and bool(jnp.all(jnp.isfinite(out.q_high)))
+    # Map 0 is the FCN on the padded, unrotated input.
+    fcn = two_stream.TwoStreamFCN(TINY.two_stream, 1, "add")
+    map0 = fcn.apply({"params": v["params"]["fcn"]}, dlan.pad_to_square(x, TINY))[..., 0]
+    np.testing.assert_allclose(out.q_push[:, 0], map0, rtol=1e-5, atol=1e-5)
+
+
+def test_high_level_sees_only_the_unrotated_input(tiny):
+    net, v, x = tiny
+    x_rot = dlan.rotate_inputs(x, TINY)
+    assert x_rot.shape == (2, 12, 32, 32, 6)
+    np.testing.assert_array_equal(x_rot[:, 0], dlan.pad_to_square(x, TINY))
+
+    def q_high(xr):
+        return net.apply(v, xr, method=net.from_rotated).q_high
+
+    g = jax.jit(jax.grad(lambda xr: jnp.sum(q_high(xr))))(x_rot)
+    assert float(jnp.abs(g[:, 1:]).max()) == 0.0
+    assert float(jnp.abs(g[:, 0]).max()) > 0.0
+    # Replacing the rotated copies changes the push maps but not the high-level values.
+    noisy = x_rot.at[:, 1:].set(jax.random.normal(jax.random.key(3), x_rot[:, 1:].shape))
+    a = jax.jit(lambda xr: net.apply(v, xr, method=net.from_rotated))(x_rot)
+    b = jax.jit(lambda xr: net.apply(v, xr, method=net.from_rotated))(noisy)
+    np.testing.assert_array_equal(a.q_high, b.q_high)
+    assert float(jnp.abs(a.q_push[:, 1:] - b.q_push[:, 1:]).max()) > 0
+    # The cheap path agrees with the full network.
+    only = jax.jit(lambda v, x: net.apply(v, x, method=net.q_high_only))(v, x)
+    np.testing.assert_allclose(only, jax.jit(net.apply)(v, x).q_high, rtol=1e-5, atol=1e-6)
+
+
+def test_push_frames_follow_q_targets_convention():
+    # A single tall pixel in the image lands, in rotated copy k, where image_to_map_pixel says.
+    row, col = 5, 12
+    x = jnp.zeros((1, 32, 16, 6)).at[0, row, col, 3].set(100.0)
+    x_rot = dlan.rotate_inputs(x, TINY)
+    for k in range(12):
+        u, v, inside = dlan.image_to_map_pixel(row, col, k, TINY)
+        assert bool(inside)
+        peak = np.unravel_index(int(jnp.argmax(x_rot[0, k, :, :, 3])), (32, 32))
+        assert abs(peak[0] - int(u)) <= 1 and abs(peak[1] - int(v)) <= 1, (k, peak, u, v)
+        back = dlan.map_to_image_pixel(k, u, v, TINY)
+        assert abs(int(back[0]) - row) <= 1 and abs(int(back[1]) - col) <= 1 and bool(back[2])
+    # Bin 3 is a push in world direction +90 deg (+y = +row): it runs along +column in map 3.
+    u0, v0, _ = dlan.image_to_map_pixel(10, 8, 3, TINY)
+    u1, v1, _ = dlan.image_to_map_pixel(14, 8, 3, TINY)
+    assert int(u1) == int(u0) and int(v1) - int(v0) == 4
+    # Map 0 valid pixels are exactly the image; every bin holds most of it.
+    valid = dlan.valid_push_mask(TINY)
+    assert valid.shape == (12, 32, 32) and int(valid[0].sum()) == 32 * 16
+    np.testing.assert_array_equal(valid[0, :, 8:24], True)
+    assert bool(jnp.all(valid.sum(axis=(1, 2)) >= 0.9 * 32 * 16))
+    # Same angle as q_targets.push_frame_angle.
+    np.testing.assert_allclose(dlan.push_frame_angles(12), q_targets.push_frame_angle(jnp.arange(12), 12))
+
+
+def test_grconvnet_shapes():
+    net = GRConvNet(GRConvNetConfig(width=4, n_residual=2))
+    x = jnp.ones((2, 16, 8, 4))
+    v = fast_init(net, x)
+    q = jax.jit(net.apply)(v, x)
+    assert q.shape == (2, 16, 8) and bool(jnp.all(jnp.isfinite(q)))
+    full = GRConvNet(GRConvNetConfig())
+    xs = jax.ShapeDtypeStruct((1, 320, 320, 4), jnp.float32)
+    vs = jax.eval_shape(full.init, jax.random.key(0), xs)
+    assert jax.eval_shape(full.apply, vs, xs).shape == (1, 320, 320)
+    assert vs["params"]["conv1"]["kernel"].shape == (9, 9, 4, 32)
+    assert vs["params"]["conv3"]["kernel"].shape == (4, 4, 64, 128)
+    with pytest.raises(ValueError, match="multiples of 4"):
+        jax.eval_shape(full.init, jax.random.key(0), jax.ShapeDtypeStruct((1, 10, 8, 4), jnp.float32))

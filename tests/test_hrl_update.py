@@ -1,0 +1,216 @@
+"""HRL update of DLAN: X(a) and TSUS gradients, priorities, target cadence, a tiny learning run, act."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hclm_jax import workspace
+from hclm_jax.algorithms import hrl, q_targets
+from hclm_jax.algorithms.hrl_config import (HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, HRLConfig,
+                                            SEQConfig)
+from hclm_jax.networks import dlan
+from hclm_jax.networks.two_stream import TwoStreamConfig
+
+TINY = dlan.DLANConfig(
+    two_stream=TwoStreamConfig(use_clip=False, rgb_width=2, decoder_width=4, depth_width=2),
+    image_shape=(32, 16), n_rotations=12, high_width=4, high_hidden=8)
+CONFIG = hrl.HRLTrainConfig(dlan=TINY, hrl=HRLConfig(
+    learning_rate=3e-3, tau=2, target_update_period=4,
+    seq=SEQConfig(sigma_x=2.0, sigma_y=1.0, k_x=3, k_y=1)))
+B = 4
+K0 = 3  # executed push: bin 3, at image pixel (16, 8)
+
+
+def fast_init(module, *args, seed=0):
+    """Variables from NumPy (He-normal kernels, zero biases): ``module.init`` is slow here."""
+    rng = np.random.default_rng(seed)
+    shapes = jax.eval_shape(module.init, jax.random.key(0), *args)
+
+    def leaf(path, s):
+        if "kernel" in jax.tree_util.keystr(path):
+            return jnp.asarray(rng.normal(size=s.shape) * np.sqrt(2.0 / np.prod(s.shape[:-1])), s.dtype)
+        return jnp.zeros(s.shape, s.dtype)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
+def _obs(seed):
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 255, size=(B, 32, 16, 3), dtype=np.uint8)
+    height = np.zeros((B, 32, 16), np.float32)
+    height[:, 12:20, 4:12] = 0.04  # one block
+    return workspace.network_input(jnp.asarray(rgb), jnp.asarray(height))
+
+
+def make_batch(a_high=HIGH_LEVEL_PUSH, is_random=False, r_t=0.0, done=False, seed=0):
+    u, v, inside = dlan.image_to_map_pixel(16, 8, K0, TINY)
+    assert bool(inside)
+    full = lambda x, dt: jnp.full((B,), x, dt)  # noqa: E731
+    return hrl.HRLBatch(obs_tm1=_obs(seed), a_high=full(a_high, jnp.int32), push_k=full(K0, jnp.int32),
+                        push_u=full(u, jnp.int32), push_v=full(v, jnp.int32),
+                        is_random_push=full(is_random, bool), r_t=full(r_t, jnp.float32),
+                        done_t=full(done, bool), obs_t=_obs(seed + 1),
+                        weights=jnp.linspace(0.5, 1.0, B).astype(jnp.float32))
+
+
+@pytest.fixture(scope="module")
+def state():
+    obs = _obs(0)
+    variables = fast_init(dlan.DLAN(TINY), obs)
+    return hrl.init_train_state(jax.random.key(0), CONFIG, obs, variables=variables)
+
+
+@pytest.fixture(scope="module")
+def loss_grad():
+    return jax.jit(jax.grad(hrl.hrl_loss, has_aux=True), static_argnames="config")
+
+
+def _max_abs(tree):
+    return max(float(jnp.abs(x).max()) for x in jax.tree_util.tree_leaves(tree))
+
+
+def _push_only(grads):
+    """Gradients of parameters only the push branch uses: the RGB U-Net decoder and the depth
+    stream's decoder stages."""
+    depth = grads["fcn"]["depth_stream"]
+    return [grads["fcn"]["rgb_decoder"]] + [depth[k] for k in depth if k in
+                                            ("stage6a", "stage6b", "stage7a", "stage7b", "stage8a",
+                                             "stage8b", "stage9a", "stage9b")]
+
+
+def test_no_push_transitions_no_push_gradient(state, loss_grad):
+    batch = make_batch(a_high=HIGH_LEVEL_PICK_PLACE, r_t=1.0)
+    grads, aux = loss_grad(state.params, state.target_params, state.batch_stats, batch, 0, CONFIG)
+    push_only = _push_only(grads)
+    assert len(push_only) == 9
+    assert all(_max_abs(g) == 0.0 for g in push_only)
+    assert _max_abs(grads["high_level"]) > 0 and _max_abs(grads["fcn"]["rgb_encoder"]) > 0
+    assert float(aux["loss_push"]) == 0.0 and float(aux["loss_high"]) > 0
+    # With pushes, the push branch does get gradient.
+    grads, _ = loss_grad(state.params, state.target_params, state.batch_stats, make_batch(r_t=1.0), 0,
+                         CONFIG)
+    assert _max_abs(grads["fcn"]["rgb_decoder"]) > 0
+
+
+def test_tsus_random_failed_push_before_tau_has_no_high_level_gradient(state, loss_grad):
+    args = (state.params, state.target_params, state.batch_stats)
+    random_fail = make_batch(is_random=True, r_t=0.0)
+    for epoch, want_high in [(0, False), (1, False), (2, False), (5, False)]:
+        grads, aux = loss_grad(*args, random_fail, epoch, CONFIG)
+        assert (_max_abs(grads["high_level"]) > 0) == want_high, epoch
+        assert float(jnp.max(aux["gate"])) == 0.0
+        assert _max_abs(grads["fcn"]["rgb_decoder"]) > 0  # the push option still learns
+    greedy_fail = make_batch(is_random=False, r_t=0.0)
+    for epoch, want_high in [(1, False), (2, True)]:  # tau = 2: stage two updates greedy pushes
+        grads, _ = loss_grad(*args, greedy_fail, epoch, CONFIG)
+        assert (_max_abs(grads["high_level"]) > 0) == want_high, epoch
+    grads, aux = loss_grad(*args, make_batch(is_random=True, r_t=0.75), 0, CONFIG)
+    assert _max_abs(grads["high_level"]) > 0 and float(jnp.min(aux["gate"])) == 1.0
+
+
+def test_priorities_finite_positive_and_as_documented(state, loss_grad):
+    batch = make_batch(r_t=0.75)
+    batch = batch.replace(a_high=jnp.array([0, 1, 0, 1], jnp.int32),
+                          is_random_push=jnp.array([True, False, False, True]),
+                          r_t=jnp.array([0.0, 1.0, 0.75, -0.2], jnp.float32))
+    _, aux = loss_grad(state.params, state.target_params, state.batch_stats, batch, 0, CONFIG)
+    p = np.asarray(aux["priorities"])
+    assert p.shape == (B,) and np.all(np.isfinite(p)) and np.all(p > 0)
+    gate = np.asarray(aux["gate"])
+    np.testing.assert_array_equal(gate, [0.0, 1.0, 1.0, 1.0])  # random failed push before tau
+    is_push = np.array([1, 0, 1, 0])
+    want = is_push * np.abs(aux["td_push"]) + gate * np.abs(aux["td_high"])
+    np.testing.assert_allclose(p, want, rtol=1e-6)
+    assert np.all(np.asarray(aux["td_push"])[is_push == 0] == 0)
+
+
+def test_target_network_hard_update_cadence(state):
+    batch = make_batch(r_t=1.0)
+    init = state.params
+    s = state
+    snapshots = []
+    for _ in range(5):
+        s, metrics, prio = hrl.update_step(s, batch, 0, CONFIG)
+        snapshots.append(s)
+        assert all(bool(jnp.isfinite(m)) for m in metrics.values())
+    same = lambda a, b: all(bool(jnp.array_equal(x, y)) for x, y in  # noqa: E731
+                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+    assert [int(x.step) for x in snapshots] == [1, 2, 3, 4, 5]
+    for x in snapshots[:3]:
+        assert same(x.target_params, init) and not same(x.params, init)
+    assert same(snapshots[3].target_params, snapshots[3].params)  # copied after update 4
+    assert same(snapshots[4].target_params, snapshots[3].params)
+    assert not same(snapshots[4].target_params, snapshots[4].params)
+
+
+def test_learns_a_rewarded_push():
+    """Reward 1 for the push at (bin K0, pixel), terminal: within 60 updates the loss falls below
+    0.01, the push maps fit the SEQ target over its region, Q at the executed pixel rises from 0
+    toward its target 1, and the high-level Q(push) reaches 1."""
+    obs = _obs(0)
+    variables = fast_init(dlan.DLAN(TINY), obs)
+
+    def zero_last_layers(path, x):  # Q starts at 0 everywhere: a clean start for the threshold
+        name = jax.tree_util.keystr(path)
+        last = any(f"'{n}'" in name for n in ("head_b", "stage9a", "stage9b", "fc2"))
+        return jnp.zeros_like(x) if last and "kernel" in name else x
+
+    variables = jax.tree_util.tree_map_with_path(zero_last_layers, variables)
+    s = hrl.init_train_state(jax.random.key(0), CONFIG, obs, variables=variables)
+    batch = make_batch(r_t=1.0, done=True).replace(weights=jnp.ones((B,), jnp.float32))
+    k, u, v = K0, int(batch.push_u[0]), int(batch.push_v[0])
+    losses = []
+    for _ in range(60):
+        s, metrics, prio = hrl.update_step(s, batch, 3, CONFIG)
+        losses.append(float(metrics["train/loss"]))
+    out = jax.jit(dlan.DLAN(TINY).apply)(s.variables, batch.obs_tm1)
+    assert losses[-1] < 0.01 and losses[-1] < 0.05 * losses[0], (losses[0], losses[-1])
+    target, mask = q_targets.seq_target(jnp.int32(k), jnp.int32(u), jnp.int32(v), jnp.float32(1.0),
+                                        jnp.float32(0.0), jnp.bool_(True), map_shape=TINY.map_shape,
+                                        gamma=CONFIG.hrl.gamma, config=CONFIG.hrl.seq)
+    mask = np.asarray(mask * dlan.valid_push_mask(TINY), bool)
+    assert float(target[k, u, v]) == 1.0 and mask.sum() > 12
+    for i in range(B):
+        err = np.asarray(out.q_push[i])[mask] - np.asarray(target)[mask]
+        assert abs(err.mean()) < 0.05 and np.sqrt((err ** 2).mean()) < 0.2, i
+    q_exec = np.asarray(out.q_push[:, k, u, v])
+    assert np.all(q_exec > 0.6) and np.all(q_exec < 1.2), q_exec
+    np.testing.assert_allclose(out.q_high[:, HIGH_LEVEL_PUSH], 1.0, atol=0.05)
+    assert np.all(np.asarray(prio) < 0.5)
+
+
+def test_act_greedy_and_random(state):
+    obs = _obs(0)
+    greedy = hrl.act(state.variables, jax.random.key(1), obs, 0.0, 0.0, CONFIG)
+    out = jax.jit(dlan.DLAN(TINY).apply)(state.variables, obs)
+    q = np.asarray(dlan.invalid_to(out.q_push, TINY))
+    for i in range(B):
+        k, u, v = np.unravel_index(np.argmax(q[i]), q[i].shape)
+        assert (int(greedy.push.k[i]), int(greedy.push.u[i]), int(greedy.push.v[i])) == (k, u, v)
+        assert int(greedy.high.action[i]) == int(jnp.argmax(out.q_high[i]))
+        row, col, inside = dlan.map_to_image_pixel(k, u, v, TINY)
+        assert bool(inside) and greedy.pixel[i].tolist() == [int(row), int(col)]
+    assert not bool(greedy.push.is_random.any()) and not bool(greedy.high.is_random.any())
+    np.testing.assert_array_equal(greedy.rot, greedy.push.k)
+    rand = hrl.act(state.variables, jax.random.key(2), obs, 1.0, 1.0, CONFIG)
+    assert bool(rand.push.is_random.all()) and bool(rand.high.is_random.all())
+    rows, cols = np.asarray(rand.pixel).T
+    assert np.all((rows >= 12) & (rows < 20) & (cols >= 4) & (cols < 12))  # on the block
+
+
+def test_full_size_update_and_act_trace():
+    """Default config (CLIP RN50, 320 x 160, 12 bins, batch 8): shapes only (eval_shape)."""
+    cfg = hrl.HRLTrainConfig()
+    obs = jax.ShapeDtypeStruct((8, *workspace.IMAGE_SHAPE, 6), jnp.float32)
+    shapes = jax.eval_shape(dlan.DLAN(cfg.dlan).init, jax.random.key(0), obs)
+    st = jax.eval_shape(lambda v: hrl.init_train_state(jax.random.key(0), cfg, jnp.zeros(obs.shape),
+                                                       variables=v), shapes)
+    vec = lambda dt: jax.ShapeDtypeStruct((8,), dt)  # noqa: E731
+    batch = hrl.HRLBatch(obs_tm1=obs, a_high=vec(jnp.int32), push_k=vec(jnp.int32),
+                         push_u=vec(jnp.int32), push_v=vec(jnp.int32), is_random_push=vec(bool),
+                         r_t=vec(jnp.float32), done_t=vec(bool), obs_t=obs, weights=vec(jnp.float32))
+    new, metrics, prio = jax.eval_shape(lambda s, b: hrl.update_step(s, b, 0, cfg), st, batch)
+    assert prio.shape == (8,) and "train/loss" in metrics and new.step.shape == ()
+    a = jax.eval_shape(lambda v, o: hrl.act(v, jax.random.key(0), o, 1.0, 0.5, cfg), st.variables, obs)
+    assert a.pixel.shape == (8, 2) and a.push.k.shape == (8,) and a.q_high.shape == (8, 2)
