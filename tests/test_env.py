@@ -18,7 +18,8 @@ BLOCK_Z = 0.0201
 class _TestTask(BlocksTask):
     def __init__(self):
         super().__init__(n_blocks=16)
-        self.pool = (("block", 16), ("stacking_base", 1))
+        # The last object is a free block: a pick on bare table must not weld it (regression).
+        self.pool = (("stacking_base", 1), ("block", 16))
 
 
 @pytest.fixture(scope="module")
@@ -52,19 +53,20 @@ def _angle_diff(a, b, period=2 * np.pi):
     return abs((a - b + period / 2) % period - period / 2)
 
 
-PAD = 16  # object index of the static pad
+PAD, B0, B1 = 0, 1, 2  # object indices: the static pad, then blocks
+LAST = 16  # the last block of the pool
 
 
 def test_pick_lifts_and_place_lands_on_commanded_pose(sim):
     env, reset_to, step = sim
     yaw0 = 0.3
-    st = reset_to(_layout(env, {0: (0.45, 0.1, BLOCK_Z, yaw0), PAD: (0.6, -0.25, 0.0, 0.0)}))
+    st = reset_to(_layout(env, {B0: (0.45, 0.1, BLOCK_Z, yaw0), PAD: (0.6, -0.25, 0.0, 0.0)}))
     target = _px(0.55, -0.05)
     st2 = step(st, E.Action.make(E.PICK_PLACE, _px(0.45, 0.1), target, 9))  # +90 degrees
     info = {k: np.asarray(v) for k, v in st2.info.items()}
-    assert info["picked"] and info["placed"] and int(info["held_object"]) == 0
+    assert info["picked"] and info["placed"] and int(info["held_object"]) == B0
     assert info["lift_height"] >= 0.05
-    p, yaw = _pose(env, st2, 0)
+    p, yaw = _pose(env, st2, B0)
     tx, ty = ws.pixel_to_xy(*target)
     assert np.hypot(p[0] - tx, p[1] - ty) < 0.01
     # A cube is 90-degree symmetric, but the commanded turn is 90 degrees exactly, so compare
@@ -75,7 +77,7 @@ def test_pick_lifts_and_place_lands_on_commanded_pose(sim):
     assert not bool(st2.pstate.data.eq_active.any())
     # The heightmap shows the block at its new place and not at the old one.
     u, v = _px(p[0], p[1])
-    assert int(st2.obs.segmentation[u, v]) == 0
+    assert int(st2.obs.segmentation[u, v]) == B0
     assert abs(float(st2.obs.height[u, v]) - 0.04) < 0.003
     u0, v0 = _px(0.45, 0.1)
     assert int(st2.obs.segmentation[u0, v0]) == -1
@@ -83,22 +85,24 @@ def test_pick_lifts_and_place_lands_on_commanded_pose(sim):
 
 def test_pick_on_bare_table_or_static_object_holds_nothing(sim):
     env, reset_to, step = sim
-    st = reset_to(_layout(env, {0: (0.45, 0.1, BLOCK_Z, 0.0), PAD: (0.6, -0.25, 0.0, 0.0)}))
+    st = reset_to(_layout(env, {B0: (0.45, 0.1, BLOCK_Z, 0.0), PAD: (0.6, -0.25, 0.0, 0.0),
+                                LAST: (0.7, 0.4, BLOCK_Z, 0.0)}))
     for p0 in (_px(0.35, -0.3), _px(0.6, -0.25)):  # bare table, then the static pad
         st2 = step(st, E.Action.make(E.PICK_PLACE, p0, _px(0.5, 0.2), 0))
         assert not bool(st2.info["picked"])
         assert int(st2.info["held_object"]) == -1
-        np.testing.assert_allclose(_pose(env, st2, 0)[0], _pose(env, st, 0)[0], atol=2e-3)
+        for obj in (B0, LAST):
+            np.testing.assert_allclose(_pose(env, st2, obj)[0], _pose(env, st, obj)[0], atol=2e-3)
 
 
 def test_push_slides_a_lone_block_along_the_push(sim):
     env, reset_to, step = sim
     bx, by, k = 0.5, 0.0, 1  # bin 1 of 12 = 30 degrees
     theta = ws.bin_to_angle(k, ws.PUSH_ROTATIONS)
-    st = reset_to(_layout(env, {0: (bx, by, BLOCK_Z, 0.0)}))
+    st = reset_to(_layout(env, {B0: (bx, by, BLOCK_Z, 0.0)}))
     start = _px(bx - 0.05 * np.cos(theta), by - 0.05 * np.sin(theta))
     st2 = step(st, E.Action.make(E.PUSH, start, (0, 0), k))
-    p, _ = _pose(env, st2, 0)
+    p, _ = _pose(env, st2, B0)
     moved = p[:2] - np.array([bx, by])
     assert np.linalg.norm(moved) >= 0.08
     assert np.degrees(_angle_diff(np.arctan2(moved[1], moved[0]), theta)) < 20
@@ -107,11 +111,11 @@ def test_push_slides_a_lone_block_along_the_push(sim):
 
 def test_push_through_a_stack_lowers_the_top_block(sim):
     env, reset_to, step = sim
-    st = reset_to(_layout(env, {0: (0.5, 0.0, BLOCK_Z, 0.0), 1: (0.5, 0.0, 3 * BLOCK_Z - 0.0001, 0.0)}))
-    assert _pose(env, st, 1)[0][2] > 0.055
+    st = reset_to(_layout(env, {B0: (0.5, 0.0, BLOCK_Z, 0.0), B1: (0.5, 0.0, 3 * BLOCK_Z - 0.0001, 0.0)}))
+    assert _pose(env, st, B1)[0][2] > 0.055
     st2 = step(st, E.Action.make(E.PUSH, _px(0.45, 0.0), (0, 0), 0))
     assert bool(st2.info["lowered"])
-    assert _pose(env, st2, 1)[0][2] < 0.03
+    assert _pose(env, st2, B1)[0][2] < 0.03
     # STP reward: progress did not fall and the push lowered an object -> W(push) = 0.75.
     assert float(st2.reward) == pytest.approx(0.75)
 

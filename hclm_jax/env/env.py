@@ -224,7 +224,7 @@ class Env:
         return {
             "picked": f, "placed": f, "lowered": f, "held_object": jnp.int32(-1), "lift_height": z,
             "ik_error": z, "physics_steps": jnp.int32(0), "action_clipped": f,
-            "physics_failed": f,
+            "physics_failed": f, "task_failed": f, "action_succeeded": f,
         }
 
     # -- API ---------------------------------------------------------------------------------

@@ -45,6 +45,8 @@ def touching_objects(ids: SceneIds, state: physics.PhysicsState, geom: int,
     near = dist <= tolerance
     other = jnp.where(pairs[:, 0] == geom, pairs[:, 1], jnp.where(pairs[:, 1] == geom, pairs[:, 0], -1))
     obj = jnp.where((other >= 0) & near, geom_object[jnp.maximum(other, 0)], -1)
+    # Non-objects (table, robot) must be dropped: -1 would wrap to the last object.
+    obj = jnp.where(obj >= 0, obj, ids.n_objects)
     return jnp.zeros(ids.n_objects, bool).at[obj].set(True, mode="drop")
 
 

@@ -64,7 +64,8 @@ class Task:
         return jnp.float32(0.0)
 
     def failed(self, scene: Scene, pstate, goal: Goal) -> jax.Array:
-        """Unrecoverable failure (bool []): by default, a free object left the workspace."""
+        """Unrecoverable failure (bool []); the base task never fails (tasks check that their target
+        objects stay in the workspace with ``free_objects_left_workspace``)."""
         return jnp.bool_(False)
 
     def oracle(self, key: jax.Array, scene: Scene, pstate, fields, obs, goal: Goal) -> OracleAction:
