@@ -1,0 +1,128 @@
+"""Train pick/place options by behaviour cloning and test them (issue 4; DESIGN section 8).
+
+    python -m experiments.train --task block-insertion --method transporter|two-stream
+        [--demos N] [--steps S] [--batch-size B] [--run-dir DIR] [--data-dir DIR]
+        [--preset small|default] [--clip-weights FILE] [--test-episodes N] [--resume]
+
+Collects N oracle demos into DATA_DIR/TASK-N first if that dataset is missing, trains by BC
+with periodic validation on validation seeds (the best checkpoint by validation success is
+kept), then tests the best checkpoint on test seeds and writes RUN_DIR/results.json beside
+RUN_DIR/metrics.jsonl and RUN_DIR/checkpoints/. ``--resume`` continues a killed run from its
+latest checkpoint. Without ``--clip-weights`` the two-stream RGB stream is the lighter encoder
+trained from scratch (results.json says so). Exit code 2: bad arguments.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+
+BC_METHODS = ("transporter", "two-stream")
+
+
+def _positive(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _non_negative(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from hclm_jax.env import tasks
+
+    methods = tuple(RUNNERS)
+    p = argparse.ArgumentParser(prog="python -m experiments.train", description=__doc__.split("\n")[0])
+    p.add_argument("--task", required=True, help="task name: " + ", ".join(tasks.names()))
+    p.add_argument("--method", required=True, help="method: " + ", ".join(methods))
+    p.add_argument("--preset", default="default", choices=("small", "default"),
+                   help="small: CPU smoke run; default: one GPU (see bc_train.preset_config)")
+    p.add_argument("--demos", type=_positive, default=None, help="demo episodes (default: preset's)")
+    p.add_argument("--steps", type=_positive, default=None, help="BC updates (default: preset's)")
+    p.add_argument("--batch-size", type=_positive, default=None, help="transitions per update")
+    p.add_argument("--eval-every", type=_positive, default=None, help="updates between validations")
+    p.add_argument("--eval-episodes", type=_non_negative, default=None, help="validation episodes")
+    p.add_argument("--test-episodes", type=_non_negative, default=None, help="test episodes (default 100)")
+    p.add_argument("--rollout-batch-size", type=_positive, default=None, help="episodes run at once")
+    p.add_argument("--seed", type=_non_negative, default=None, help="training seed")
+    p.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-METHOD)")
+    p.add_argument("--data-dir", default="data/demos", help="where demo datasets live")
+    p.add_argument("--clip-weights", default=None, help="CLIP RN50 .npz for --method two-stream")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+    if args.task not in tasks.names():
+        p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(tasks.names())}")
+    if args.method not in methods:
+        p.error(f"unknown method {args.method!r}; valid methods: {', '.join(methods)}")
+    if args.clip_weights is not None and args.method != "two-stream":
+        p.error("--clip-weights applies to --method two-stream only")
+    if args.task.startswith(tasks.CLUTTERED_PREFIX) and args.method in BC_METHODS:
+        p.error(f"--method {args.method} trains pick/place by BC on clean tasks; got {args.task!r}")
+    return args
+
+
+def _bc_config(args):
+    import dataclasses
+    import math
+
+    from hclm_jax.training import bc_train
+
+    overrides = dict(n_demos=args.demos, steps=args.steps, batch_size=args.batch_size,
+                     eval_episodes=args.eval_episodes, test_episodes=args.test_episodes,
+                     rollout_batch_size=args.rollout_batch_size, seed=args.seed,
+                     eval_every=args.eval_every)
+    cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
+    # Keep chunking valid for any --steps/--eval-every: chunks divide both.
+    log_every = math.gcd(math.gcd(cfg.log_every, cfg.steps), cfg.eval_every)
+    eval_every = min(cfg.eval_every, cfg.steps)
+    eval_every -= eval_every % log_every
+    return dataclasses.replace(cfg, log_every=log_every, eval_every=max(eval_every, log_every))
+
+
+def run_bc(args) -> int:
+    from pathlib import Path
+
+    from hclm_jax.training import bc_train
+
+    config = _bc_config(args)
+    run_dir = Path(args.run_dir or f"runs/{args.task}-{args.method}")
+    dataset = bc_train.default_dataset_path(args.data_dir, args.task, config.n_demos)
+    results = bc_train.run_experiment(config, run_dir, dataset, resume=args.resume,
+                                      progress=not args.no_progress)
+    print(json.dumps({k: results[k] for k in ("task", "method", "test_success_rate",
+                                              "test_mean_episode_length", "test_episodes",
+                                              "best_step", "clip_weights_used", "device",
+                                              "wall_time_s")}, indent=1))
+    print(f"wrote {run_dir / 'results.json'}")
+    return 0
+
+
+# --method -> runner; the HRL methods (hclm, ...) for cluttered tasks are added here.
+RUNNERS = {"transporter": run_bc, "two-stream": run_bc}
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from hclm_jax import runtime
+
+    runtime.enable_compilation_cache()
+    from hclm_jax.training import checkpoints, demos
+
+    try:
+        return RUNNERS[args.method](args)
+    except (checkpoints.CheckpointError, demos.DatasetError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

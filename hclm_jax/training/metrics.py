@@ -1,0 +1,102 @@
+"""Metrics of a run: flat dicts appended as JSON lines, and tqdm progress helpers.
+
+Each record is one flat dict (STYLE "Training"): ``{"step": ..., "wall_time": ...,
+"train/loss_pick": ..., "train/steps_per_s": ..., "eval/success_rate": ...}``, written at epoch
+boundaries to ``RUN_DIR/metrics.jsonl``. Values are converted to plain floats/ints (JAX and NumPy
+scalars included); non-finite floats are written as null so every line stays valid JSON.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+METRICS_FILE = "metrics.jsonl"
+
+
+def scalar(value: Any) -> Any:
+    """A plain Python scalar (or str/None) for JSON; arrays of size 1 included."""
+    if isinstance(value, (str, bool)) or value is None:
+        return value
+    arr = np.asarray(value)
+    if arr.size != 1:
+        raise ValueError(f"metric values must be scalars, got shape {arr.shape}")
+    v = arr.reshape(()).item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def flatten(prefix: str, values: Mapping[str, Any]) -> dict:
+    """``{"loss": 1}`` -> ``{"prefix/loss": 1}`` (nested mappings joined with '/')."""
+    out = {}
+    for k, v in values.items():
+        key = f"{prefix}/{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(key, v))
+        else:
+            out[key] = v
+    return out
+
+
+class MetricsWriter:
+    """Appends flat metric dicts to ``run_dir/metrics.jsonl`` (resumed runs keep appending).
+
+    ``wall_time`` of a record is seconds since this writer started plus ``wall_time_offset``
+    (the wall time already spent by the run before a resume).
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, wall_time_offset: float = 0.0):
+        self.path = Path(run_dir) / METRICS_FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._t0 = time.perf_counter() - wall_time_offset
+
+    def wall_time(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def write(self, step: int, metrics: Mapping[str, Any]) -> dict:
+        record = {"step": int(step), "wall_time": round(self.wall_time(), 3)}
+        record.update({k: scalar(v) for k, v in metrics.items()})
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        return record
+
+
+def read_metrics(path: str | os.PathLike) -> list[dict]:
+    """All records of a ``metrics.jsonl`` (or of ``run_dir/metrics.jsonl``)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / METRICS_FILE
+    if not p.exists():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+def last_wall_time(path: str | os.PathLike) -> float:
+    """Wall time of the last record (0 if none): the offset of a resumed run's writer."""
+    records = read_metrics(path)
+    return float(records[-1].get("wall_time") or 0.0) if records else 0.0
+
+
+def progress_bar(total: int, initial: int = 0, desc: str = "", enabled: bool = True):
+    """A tqdm bar on stderr (disabled when ``enabled`` is False or stderr is not a TTY and
+    ``HCLM_JAX_PROGRESS`` is not set)."""
+    from tqdm.auto import tqdm
+
+    show = enabled and (sys.stderr.isatty() or bool(os.environ.get("HCLM_JAX_PROGRESS")))
+    return tqdm(total=total, initial=initial, desc=desc, disable=not show, dynamic_ncols=True,
+                leave=False)
+
+
+def track(iterable: Iterable, total: int | None = None, desc: str = "", enabled: bool = True):
+    """``tqdm(iterable)`` with the same enabling rule as ``progress_bar``."""
+    from tqdm.auto import tqdm
+
+    show = enabled and (sys.stderr.isatty() or bool(os.environ.get("HCLM_JAX_PROGRESS")))
+    return tqdm(iterable, total=total, desc=desc, disable=not show, dynamic_ncols=True, leave=False)

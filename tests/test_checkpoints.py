@@ -1,0 +1,136 @@
+"""Checkpoints: bit-identical round trip, keep-best retention, clear errors, no overwriting."""
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hclm_jax.networks.resnet import ResNet43Config
+from hclm_jax.networks.transporter import TransporterConfig
+from hclm_jax.training import bc_train, checkpoints
+from hclm_jax.training.checkpoints import CheckpointError, CheckpointManager
+
+TINY_NET = TransporterConfig(resnet=ResNet43Config(width=2), image_shape=(16, 16),
+                             place_rotations=4, crop_size=8, pad=4)
+
+
+def numpy_init(module, key, load_clip=True, seed=0):
+    """Glorot-uniform kernels, zero biases, drawn by NumPy (``module.init`` compiles one
+    sampler per parameter: slow on this CPU)."""
+    del key, load_clip
+    rng = np.random.default_rng(seed)
+    x, p = bc_train._example_inputs(module.config)
+    args = (x,) if isinstance(module, bc_train.PickNet) else (x, p)
+    shapes = jax.eval_shape(module.init, jax.random.key(0), *args)
+
+    def leaf(path, s):
+        if "kernel" in jax.tree_util.keystr(path):
+            field = int(np.prod(s.shape[:-2]))
+            limit = np.sqrt(6.0 / (field * (s.shape[-2] + s.shape[-1])))
+            return jnp.asarray(rng.uniform(-limit, limit, size=s.shape), s.dtype)
+        return jnp.zeros(s.shape, s.dtype)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
+def _tiny_state():
+    nets = bc_train.make_networks(TINY_NET, 1e-4)
+    state = bc_train.init_train_state(nets, jax.random.key(0), init_fn=numpy_init)
+    # Non-trivial optimizer state: Adam moments filled with distinct numbers.
+    rng = np.random.default_rng(1)
+    fill = lambda a: jnp.asarray(rng.normal(size=np.shape(a)), jnp.asarray(a).dtype)
+    state = state.replace(pick=state.pick.replace(opt_state=jax.tree_util.tree_map(fill, state.pick.opt_state)),
+                          step=jnp.int32(7))
+    return nets, state
+
+
+def _assert_trees_identical(a, b):
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        assert np.asarray(x).dtype == np.asarray(y).dtype
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_round_trip_is_bit_identical_and_outputs_match(tmp_path):
+    nets, state = _tiny_state()
+    mgr = CheckpointManager(tmp_path / "ck", {"net": TINY_NET})
+    mgr.save(7, state, {"eval/success_rate": 0.5})
+    restored, meta = CheckpointManager(tmp_path / "ck", {"net": TINY_NET}).restore(
+        bc_train.abstract_train_state(nets))
+    assert meta["step"] == 7 and meta["metrics"] == {"eval/success_rate": 0.5}
+    _assert_trees_identical(state, restored)
+    assert int(restored.step) == 7
+    x = jax.random.normal(jax.random.key(2), (2, 16, 16, 6))
+    pick = jnp.array([[3, 4], [10, 12]])
+    for net, vs, args in ((nets.pick, (state.pick, restored.pick), (x,)),
+                          (nets.place, (state.place, restored.place), (x, pick))):
+        apply = jax.jit(net.apply)
+        out = [apply({"params": v.params, **v.extra}, *args) for v in vs]
+        np.testing.assert_array_equal(out[0], out[1])
+    # The config JSON rebuilds the network config.
+    saved = checkpoints.load_config(tmp_path / "ck")
+    assert checkpoints.from_jsonable(TransporterConfig, saved["net"]) == TINY_NET
+
+
+def test_keep_best_and_latest(tmp_path):
+    mgr = CheckpointManager(tmp_path, {"a": 1}, metric="eval/success_rate", mode="max")
+    tree = {"w": jnp.arange(3.0)}
+    for step, success in ((10, 0.5), (20, 0.9), (30, 0.7), (40, 0.9), (50, 0.8)):
+        mgr.save(step, jax.tree_util.tree_map(lambda a: a + step, tree), {"eval/success_rate": success})
+    # Best 0.9 first reached at step 20 (ties keep the earlier), latest 50; the rest removed.
+    assert mgr.steps() == [20, 50]
+    assert mgr.best_step() == 20 and mgr.latest_step() == 50
+    best, meta = mgr.restore(tree, "best")
+    np.testing.assert_array_equal(best["w"], np.arange(3.0) + 20)
+    latest, _ = mgr.restore(tree, "latest")
+    np.testing.assert_array_equal(latest["w"], np.arange(3.0) + 50)
+    # "min" mode and several latest kept.
+    mgr = CheckpointManager(tmp_path / "min", {"a": 1}, metric="loss", mode="min", keep_latest=2)
+    for step, loss in ((1, 3.0), (2, 1.0), (3, 2.0), (4, 4.0), (5, 5.0)):
+        mgr.save(step, tree, {"loss": loss})
+    assert mgr.steps() == [2, 4, 5]
+
+
+def test_missing_corrupt_and_mismatched_checkpoints_fail_clearly(tmp_path):
+    tree = {"w": jnp.arange(4.0)}
+    with pytest.raises(CheckpointError, match="no checkpoint directory"):
+        CheckpointManager(tmp_path / "nothing")  # reading a config that is not there
+    with pytest.raises(CheckpointError, match="no checkpoint directory"):
+        checkpoints.load_config(tmp_path / "nothing")
+    mgr = CheckpointManager(tmp_path / "ck", {"width": 2}, keep_latest=5)
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        mgr.restore(tree)
+    mgr.save(1, tree)
+    # Never overwrite: the same step again is refused and the first stays intact.
+    with pytest.raises(CheckpointError, match="already exists"):
+        mgr.save(1, {"w": jnp.zeros(4)})
+    np.testing.assert_array_equal(mgr.restore(tree)[0]["w"], np.arange(4.0))
+    # A different config in the same directory is refused, naming the difference.
+    with pytest.raises(CheckpointError, match="width: 2 vs 3"):
+        CheckpointManager(tmp_path / "ck", {"width": 3})
+    assert json.loads((tmp_path / "ck" / "config.json").read_text())["config"] == {"width": 2}
+    # Wrong structure of the target.
+    with pytest.raises(CheckpointError, match="cannot restore"):
+        mgr.restore({"w": jnp.zeros(5)})
+    # Incomplete (killed while saving): no meta.json -> ignored, and refused by number.
+    mgr.save(2, tree)
+    (tmp_path / "ck" / "step_00000002" / "meta.json").unlink()
+    assert mgr.steps() == [1]
+    with pytest.raises(CheckpointError, match="incomplete"):
+        mgr.restore(tree, 2)
+    # Corrupt state files.
+    mgr.save(3, tree)
+    state_dir = tmp_path / "ck" / "step_00000003" / "state"
+    for p in state_dir.iterdir():
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot restore"):
+        mgr.restore(tree, 3)
+    # A corrupt config.json.
+    (tmp_path / "ck" / "config.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        checkpoints.load_config(tmp_path / "ck")
