@@ -10,12 +10,12 @@ Every method is a pure function of its arguments (no Python state changes), trac
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout
@@ -24,7 +24,7 @@ from hclm_jax.env.scene import Scene
 Goal = Any
 
 
-@dataclasses.dataclass(frozen=True)
+@struct.dataclass
 class OracleAction:
     """What an oracle proposes: a pick&place (``p0`` pick pixel, ``p1`` place pixel, ``rot`` of
     ``workspace.PLACE_ROTATIONS`` bins) and whether it saw a target at all (``valid``: False
