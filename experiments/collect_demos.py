@@ -14,20 +14,9 @@ import argparse
 import sys
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments.cli_types import non_negative_int, positive_int
 
 
-def _positive(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _non_negative(s: str) -> int:
-    v = int(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -35,12 +24,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 
     p = argparse.ArgumentParser(prog="python -m experiments.collect_demos", description=__doc__.split("\n")[0])
     p.add_argument("--task", required=True, help="task name: " + ", ".join(tasks.names()))
-    p.add_argument("--episodes", type=_positive, required=True, help="successful demos to collect")
+    p.add_argument("--episodes", type=positive_int, required=True, help="successful demos to collect")
     p.add_argument("--out", required=True, help="dataset directory to write")
-    p.add_argument("--batch-size", type=_positive, default=16, help="envs per batch (default 16)")
-    p.add_argument("--seed-start", type=_non_negative, default=0,
+    p.add_argument("--batch-size", type=positive_int, default=16, help="envs per batch (default 16)")
+    p.add_argument("--seed-start", type=non_negative_int, default=0,
                    help="index of the first train seed (seed = 2 * index; default 0)")
-    p.add_argument("--max-attempts", type=_positive, default=None,
+    p.add_argument("--max-attempts", type=positive_int, default=None,
                    help="cap on oracle episodes run (default 2 * episodes + batch size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
     args = p.parse_args(argv)

@@ -17,13 +17,8 @@ import time
 from pathlib import Path
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments.cli_types import non_negative_int, positive_int
 
-
-def _positive(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -32,10 +27,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("--task", required=True, help="task name: " + ", ".join(tasks.names()))
     p.add_argument("--checkpoint", required=True, help="run, checkpoints or step directory")
-    p.add_argument("--episodes", type=_positive, default=100)
+    p.add_argument("--episodes", type=positive_int, default=100)
     p.add_argument("--step", default="best", help="best (default), latest or a step number")
     p.add_argument("--split", default="test", choices=("test", "validation"))
-    p.add_argument("--batch-size", type=_positive, default=50, help="episodes run at once")
+    p.add_argument("--batch-size", type=positive_int, default=50, help="episodes run at once")
     p.add_argument("--out", default=None, help="JSON file to write")
     p.add_argument("--progress", action="store_true", help="progress bar over episodes")
     args = p.parse_args(argv)

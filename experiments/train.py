@@ -18,22 +18,11 @@ import json
 import sys
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments.cli_types import non_negative_int, positive_int
 
 BC_METHODS = ("transporter", "two-stream")
 
 
-def _positive(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _non_negative(s: str) -> int:
-    v = int(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -45,14 +34,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--method", required=True, help="method: " + ", ".join(methods))
     p.add_argument("--preset", default="default", choices=("small", "default"),
                    help="small: CPU smoke run; default: one GPU (see bc_train.preset_config)")
-    p.add_argument("--demos", type=_positive, default=None, help="demo episodes (default: preset's)")
-    p.add_argument("--steps", type=_positive, default=None, help="BC updates (default: preset's)")
-    p.add_argument("--batch-size", type=_positive, default=None, help="transitions per update")
-    p.add_argument("--eval-every", type=_positive, default=None, help="updates between validations")
-    p.add_argument("--eval-episodes", type=_non_negative, default=None, help="validation episodes")
-    p.add_argument("--test-episodes", type=_non_negative, default=None, help="test episodes (default 100)")
-    p.add_argument("--rollout-batch-size", type=_positive, default=None, help="episodes run at once")
-    p.add_argument("--seed", type=_non_negative, default=None, help="training seed")
+    p.add_argument("--demos", type=positive_int, default=None, help="demo episodes (default: preset's)")
+    p.add_argument("--steps", type=positive_int, default=None, help="BC updates (default: preset's)")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="transitions per update")
+    p.add_argument("--eval-every", type=positive_int, default=None, help="updates between validations")
+    p.add_argument("--eval-episodes", type=non_negative_int, default=None, help="validation episodes")
+    p.add_argument("--test-episodes", type=non_negative_int, default=None, help="test episodes (default 100)")
+    p.add_argument("--rollout-batch-size", type=positive_int, default=None, help="episodes run at once")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
     p.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-METHOD)")
     p.add_argument("--data-dir", default="data/demos", help="where demo datasets live")
     p.add_argument("--clip-weights", default=None, help="CLIP RN50 .npz for --method two-stream")
