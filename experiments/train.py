@@ -21,6 +21,7 @@ import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
 from experiments.cli_types import non_negative_int, positive_int
 
 BC_METHODS = ("transporter", "two-stream")
+HRL_METHODS = ("hclm",)
 
 
 
@@ -31,7 +32,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     methods = tuple(RUNNERS)
     p = argparse.ArgumentParser(prog="python -m experiments.train", description=__doc__.split("\n")[0])
     p.add_argument("--task", required=True, help="task name: " + ", ".join(tasks.names()))
-    p.add_argument("--method", required=True, help="method: " + ", ".join(methods))
+    p.add_argument("--method", default=None,
+                   help="method: " + ", ".join(methods) + " (default: hclm for cluttered tasks, "
+                        "two-stream for clean ones)")
     p.add_argument("--preset", default="default", choices=("small", "default"),
                    help="small: CPU smoke run; default: one GPU (see bc_train.preset_config)")
     p.add_argument("--demos", type=positive_int, default=None, help="demo episodes (default: preset's)")
@@ -44,18 +47,27 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
     p.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-METHOD)")
     p.add_argument("--data-dir", default="data/demos", help="where demo datasets live")
-    p.add_argument("--clip-weights", default=None, help="CLIP RN50 .npz for --method two-stream")
+    p.add_argument("--clip-weights", default=None, help="CLIP RN50 .npz for --method two-stream or hclm")
+    p.add_argument("--options", choices=("bc", "oracle"), default="bc",
+                   help="hclm's pick&place option: bc = two-stream Transporter trained by BC on the "
+                        "clean task (trained first if missing; default), oracle = the task's scripted "
+                        "oracle (an ablation, and a quick CPU run)")
+    p.add_argument("--epochs", type=positive_int, default=None, help="hclm epochs (default: preset's)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     if args.task not in tasks.names():
         p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(tasks.names())}")
+    if args.method is None:
+        args.method = "hclm" if args.task.startswith(tasks.CLUTTERED_PREFIX) else "two-stream"
     if args.method not in methods:
         p.error(f"unknown method {args.method!r}; valid methods: {', '.join(methods)}")
-    if args.clip_weights is not None and args.method != "two-stream":
-        p.error("--clip-weights applies to --method two-stream only")
+    if args.clip_weights is not None and args.method not in ("two-stream", "hclm"):
+        p.error("--clip-weights applies to --method two-stream or hclm only")
     if args.task.startswith(tasks.CLUTTERED_PREFIX) and args.method in BC_METHODS:
         p.error(f"--method {args.method} trains pick/place by BC on clean tasks; got {args.task!r}")
+    if args.method in HRL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
+        p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     return args
 
 
@@ -95,8 +107,37 @@ def run_bc(args) -> int:
     return 0
 
 
-# --method -> runner; the HRL methods (hclm, ...) for cluttered tasks are added here.
-RUNNERS = {"transporter": run_bc, "two-stream": run_bc}
+def run_hrl(args) -> int:
+    from pathlib import Path
+
+    from hclm_jax.training import hrl_train
+
+    run_dir = Path(args.run_dir or f"runs/{args.task}-{args.method}")
+    progress = not args.no_progress
+    if args.options == "oracle":
+        cfg = hrl_train.preset_config(args.preset, None, args.clip_weights, progress=progress,
+                                      seed=args.seed)
+        cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
+                                 validation_episodes=args.eval_episodes)
+        results = hrl_train.run_hclm(args.task, cfg, run_dir, pick_place_policy="oracle",
+                                     resume=args.resume)
+    else:
+        results = hrl_train.run_pipeline(
+            args.task, args.preset, run_dir=run_dir, data_dir=args.data_dir,
+            clip_weights=args.clip_weights, resume=args.resume, progress=progress,
+            seed=args.seed, epochs=args.epochs, test_episodes=args.test_episodes,
+            validation_episodes=args.eval_episodes)
+    print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
+                                                  "test_mean_episode_length", "test_episodes",
+                                                  "best_epoch", "clip_weights_used",
+                                                  "pick_place_option", "device", "wall_time_s")},
+                     indent=1))
+    print(f"wrote {run_dir / 'results.json'}")
+    return 0
+
+
+# --method -> runner.
+RUNNERS = {"transporter": run_bc, "two-stream": run_bc, "hclm": run_hrl}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,835 @@
+"""HCLM's hierarchical training loop (issue 5 items 4-6; paper sections IV-D to IV-F, V-B; DESIGN 8).
+
+``run_hclm(task_name, config, run_dir, pick_place_policy=None, resume=False)`` trains DLAN (high
+level + push option) on batched cluttered envs with the pick&place option frozen, validates after
+each epoch, keeps the best checkpoint by validation success, tests it and writes ``results.json``.
+
+One batched env step (``HCLMConfig.num_envs`` worlds, all always running: done worlds are reset)
+----------------------------------------------------------------------------------------------
+1. ``policy_step`` (jitted): DLAN's ``hrl.act`` on the observation seen by DLAN (the heightmap
+   sampled every ``obs_stride`` pixels, ``dlan_view``) chooses push or pick&place (epsilon
+   ``high_level_epsilon_train`` = 1 in training, the paper's) and a push (argmax, or random with
+   the push epsilon, marked ``is_random`` for TSUS). The push becomes ``Action(PUSH, p0, rot=k)``
+   with p0 = ``dlan.map_to_image_pixel`` scaled back to the heightmap (``dlan_to_env_pixel``) and
+   rot = bin k of 12. Pick&place runs the frozen option ``pick_place_policy(key, state) ->
+   (Action, valid)`` (vmapped). **Ours:** when the option refuses (``valid`` False, e.g. the oracle
+   sees no target) the env executes the push instead and the transition is stored as a push.
+2. The env step (``BatchedEnv``'s jitted step); the STP reward is the env's ``state.reward``
+   (weights ``HRLConfig.push_reward_weight`` / ``pick_place_reward_weight`` passed to the env).
+3. ``store_and_update`` (jitted): the ``num_envs`` transitions go into the prioritized replay
+   (o_tm1 and o_t as uint8 RGB + float16 height at DLAN's resolution, a_high, push k/u/v in the
+   push-map frame, is_random, reward, terminal); transitions of physics-failed worlds get
+   priority 0 (never sampled). Then ``updates_per_step * num_envs`` updates (``hrl.update_step``
+   on replay samples with importance weights; new priorities written back), once the replay
+   holds ``replay.min_size`` transitions.
+4. Worlds that are done are reset (``reset_where``) with the next unused train seeds.
+
+The terminal flag of a transition is success, task failure or physics failure, not the
+episode's step limit (a time limit is not a terminal state; bootstrapping is gated by eta anyway).
+
+Python runs once per batched env step (host reads of done flags, then reset of done worlds),
+not only at epoch boundaries as STYLE prefers: auto-reset inside one ``lax.scan`` would run the
+reset (whose clutter settling costs about a primitive) for every world at every step under
+``vmap``, and would compile the MJX step a second time beside the one evaluation uses. Every
+piece is jitted once: one env step, one reset, one policy (epsilons are arguments; training and
+evaluation share it), one store-and-update; validation and test run the same ``num_envs`` batch.
+
+Epochs, seeds, checkpoints, resume
+----------------------------------
+- An epoch ends when ``episodes_per_epoch`` training episodes have ended; worlds in mid-episode
+  carry over into the next epoch. Episode i (over the whole run) is drawn from train seed
+  ``seeds.train_seeds(1, i)`` (``rollout.episode_keys``); the policy key of env step t is
+  ``fold_in(run_key, t)``.
+- After each epoch: greedy validation (both epsilons 0) on ``validation_episodes`` validation
+  seeds; metrics (flat dict, ``train/...``, ``eval/...``) to ``RUN_DIR/metrics.jsonl``; an orbax
+  checkpoint ``RUN_DIR/checkpoints/step_<epoch>`` of {DLAN train state, epoch, run key, episodes
+  started, env steps, updates} (``checkpoints.CheckpointManager``: the latest and the best by
+  ``eval/success_rate`` are kept).
+- ``resume=True`` restores the latest checkpoint and continues with the next epoch, so a killed
+  run loses at most the epoch in progress. The replay buffer is NOT checkpointed (it would be
+  GBs): a resumed run starts with an empty replay (no updates until it holds ``min_size``
+  transitions again), and its worlds start fresh episodes (on unused train seeds).
+- At the end the best checkpoint is tested on ``test_episodes`` test seeds and
+  ``RUN_DIR/results.json`` written.
+
+Ours: DLAN may see the heightmap subsampled by ``obs_stride`` (the ``small`` preset uses 4, i.e.
+80 x 40 pixels, so that 12 rotated DLAN passes fit a 2-core CPU); a DLAN pixel (r, c) is the
+heightmap pixel (r s + s // 2, c s + s // 2). ``default`` uses stride 1 (the paper's resolution).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hclm_jax import workspace
+from hclm_jax.algorithms import exploration, hrl
+from hclm_jax.algorithms.hrl import HRLBatch, HRLTrainConfig, HRLTrainState
+from hclm_jax.algorithms.hrl_config import (HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH,
+                                             ExplorationConfig, HRLConfig, ReplayConfig)
+from hclm_jax.algorithms.replay import PrioritizedBuffer, make_prioritized_buffer
+from hclm_jax.env.env import PICK_PLACE, PUSH, Action, BatchedEnv, Env, EnvConfig, EnvState
+from hclm_jax.env.task import Task
+from hclm_jax.networks.dlan import DLAN, DLANConfig
+from hclm_jax.networks.two_stream import TwoStreamConfig
+from hclm_jax.training import checkpoints, metrics as metrics_lib, seeds as seeds_lib
+
+Array = jax.Array
+log = logging.getLogger(__name__)
+PickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array]]
+
+PRESETS = ("small", "default")
+BEST_METRIC = "eval/success_rate"
+RESULTS_FILE = "results.json"
+ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
+
+
+# -- config ---------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class HCLMConfig:
+    """Settings of an HCLM run (frozen, typed; bad values raise ``ValueError``).
+
+    Algorithm constants (gamma, tau, epsilons, SEQ, replay size and batch, learning rate, epochs,
+    episodes per epoch, validation/test episodes, updates per step, target period, STP weights)
+    live in ``train.hrl`` (``hrl_config.HRLConfig``, documented there); the network in
+    ``train.dlan``.
+
+    Attributes:
+      train: DLAN architecture + HRL constants (``hrl.HRLTrainConfig``).
+      num_envs: worlds stepped at once in training, validation and test (one compiled batch).
+        Ours: 64 in ``default`` (one GPU), 2 in ``small``.
+      obs_stride: DLAN sees every ``obs_stride``-th heightmap pixel (``dlan_view``); must divide
+        320 and 160, and ``train.dlan.image_shape`` must be (320 / s, 160 / s). Ours: 1 in
+        ``default`` (paper resolution), 4 in ``small``.
+      pick_place_checkpoint: BC checkpoint (run, checkpoint or step directory of
+        ``python -m experiments.train --task <clean task> --method two-stream``) of the frozen
+        pick&place option, used when ``run_hclm`` gets no ``pick_place_policy``.
+      seed: seed of DLAN's init, exploration and replay sampling (episode seeds come from
+        ``seeds.train_seeds`` and do not depend on it).
+      progress: tqdm bars on stderr.
+    """
+
+    train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
+    num_envs: int = 64
+    obs_stride: int = 1
+    pick_place_checkpoint: str | None = None
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self):
+        if not isinstance(self.train, HRLTrainConfig):
+            raise ValueError(f"HCLMConfig.train must be an HRLTrainConfig, got {self.train!r}")
+        for name in ("num_envs", "obs_stride"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"HCLMConfig.{name} must be a positive int, got {v!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"HCLMConfig.seed must be an int >= 0, got {self.seed!r}")
+        h, w = workspace.IMAGE_SHAPE
+        s = self.obs_stride
+        if h % s or w % s:
+            raise ValueError(f"HCLMConfig.obs_stride={s} must divide the {h}x{w} heightmap")
+        if tuple(self.train.dlan.image_shape) != (h // s, w // s):
+            raise ValueError(f"train.dlan.image_shape must be {(h // s, w // s)} for obs_stride={s}, "
+                             f"got {tuple(self.train.dlan.image_shape)}")
+        if self.train.dlan.n_rotations != workspace.PUSH_ROTATIONS:
+            raise ValueError(f"train.dlan.n_rotations must be the env's {workspace.PUSH_ROTATIONS} "
+                             f"push bins, got {self.train.dlan.n_rotations}")
+        if self.pick_place_checkpoint is not None and not isinstance(self.pick_place_checkpoint, str):
+            raise ValueError("HCLMConfig.pick_place_checkpoint must be a path string or None")
+
+    @property
+    def hrl(self) -> HRLConfig:
+        return self.train.hrl
+
+    def checkpoint_config(self) -> dict:
+        """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
+        validation/test episodes), the option's path and the progress bars."""
+        d = checkpoints.to_jsonable(self)
+        for k in ("epochs", "validation_episodes", "test_episodes"):
+            d["train"]["hrl"].pop(k)
+        d.pop("pick_place_checkpoint")
+        d.pop("progress")
+        return d
+
+
+def preset_config(preset: str = "default", pick_place_checkpoint: str | None = None,
+                  clip_weights: str | None = None, **overrides) -> HCLMConfig:
+    """``HCLMConfig`` of a preset, with top-level field overrides (None values are ignored).
+
+    - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
+      ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
+      (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8).
+    - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
+      widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
+      replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+    use_clip = clip_weights is not None
+    h, w = workspace.IMAGE_SHAPE
+    if preset == "small":
+        stride = 4
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   rgb_width=4, decoder_width=4, depth_width=4),
+                        image_shape=(h // stride, w // stride), high_width=8, high_hidden=8)
+        hc = HRLConfig(tau=1, epochs=2, episodes_per_epoch=2, validation_episodes=2,
+                       test_episodes=2, target_update_period=10,
+                       exploration=ExplorationConfig(push_epsilon_decay_epochs=2.0),
+                       replay=ReplayConfig(buffer_size=64, batch_size=2, min_size=2))
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=2, obs_stride=stride,
+                          pick_place_checkpoint=pick_place_checkpoint)
+    else:
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights))
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=HRLConfig()), num_envs=64,
+                          obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
+    return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def with_hrl(config: HCLMConfig, **hrl_overrides) -> HCLMConfig:
+    """``config`` with ``train.hrl`` fields replaced (e.g. ``epochs=3``; None values ignored)."""
+    kw = {k: v for k, v in hrl_overrides.items() if v is not None}
+    return dataclasses.replace(config, train=dataclasses.replace(
+        config.train, hrl=dataclasses.replace(config.train.hrl, **kw)))
+
+
+def config_from_checkpoint(directory) -> HCLMConfig:
+    """An ``HCLMConfig`` rebuilt from a run's ``checkpoints/config.json`` (budget fields take
+    their defaults)."""
+    saved = dict(checkpoints.load_config(directory))
+    saved.pop("task", None)  # ``run_hclm`` records the task beside the config
+    return checkpoints.from_jsonable(HCLMConfig, saved)
+
+
+# -- pure pieces (module level, bound with functools.partial) ----------------------------------
+
+def dlan_view(rgb: Array, height: Array, stride: int) -> tuple[Array, Array]:
+    """What DLAN sees and the replay stores: ([..., H/s, W/s, 3] uint8, [..., H/s, W/s] float16),
+    pixel (r, c) = heightmap pixel (r s + s // 2, c s + s // 2)."""
+    o = stride // 2
+    rgb = rgb[..., o::stride, o::stride, :].astype(jnp.uint8)
+    height = height[..., o::stride, o::stride].astype(jnp.float16)
+    return rgb, height
+
+
+def dlan_to_env_pixel(pixel: Array, stride: int) -> Array:
+    """[..., 2] DLAN image pixel -> heightmap pixel (``Action.p0``), clipped into the image."""
+    p = pixel * stride + stride // 2
+    return jnp.clip(p, 0, jnp.array([workspace.HEIGHT - 1, workspace.WIDTH - 1])).astype(jnp.int32)
+
+
+def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: PickPlacePolicy,
+                variables: dict, key: Array, state: EnvState, epsilon_high: Array,
+                epsilon_push: Array) -> tuple[Action, dict]:
+    """HCLM's decision for a batch of worlds (module docstring, step 1).
+
+    Returns:
+      (Action [B], record): ``a_high`` [B] executed high-level action, ``push_k/u/v`` [B] push in
+      the push-map frame, ``is_random_push`` [B], ``fallback`` [B] (pick&place chosen but the
+      option refused, so a push ran), ``rgb`` / ``height`` [B, h, w(, 3)] DLAN's view of o_tm1.
+    """
+    k_dlan, k_pp = jax.random.split(key)
+    rgb, height = dlan_view(state.obs.rgb, state.obs.height, stride)
+    x = workspace.network_input(rgb, height.astype(jnp.float32))
+    a = hrl.act(variables, k_dlan, x, epsilon_high, epsilon_push, train_config)
+    b = x.shape[0]
+    pp, pp_valid = jax.vmap(pick_place_policy)(jax.random.split(k_pp, b), state)
+    want_pp = a.high.action == HIGH_LEVEL_PICK_PLACE
+    do_pp = want_pp & jnp.asarray(pp_valid, bool)
+    push_p0 = dlan_to_env_pixel(a.pixel, stride)
+    action = Action(
+        primitive=jnp.where(do_pp, PICK_PLACE, PUSH).astype(jnp.int32),
+        p0=jnp.where(do_pp[:, None], jnp.asarray(pp.p0, jnp.int32), push_p0),
+        p1=jnp.where(do_pp[:, None], jnp.asarray(pp.p1, jnp.int32), 0),
+        rot=jnp.where(do_pp, jnp.asarray(pp.rot, jnp.int32), a.rot).astype(jnp.int32))
+    record = {
+        "a_high": jnp.where(do_pp, HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH).astype(jnp.int32),
+        "push_k": a.push.k, "push_u": a.push.u, "push_v": a.push.v,
+        "is_random_push": a.push.is_random, "fallback": want_pp & ~do_pp,
+        "rgb": rgb, "height": height,
+    }
+    return action, record
+
+
+def transition_spec(config: HCLMConfig) -> dict:
+    """One replay item (``jax.ShapeDtypeStruct``s): compact, dtype-preserving storage."""
+    h, w = config.train.dlan.image_shape
+    i32, f32 = jnp.int32, jnp.float32
+    s = jax.ShapeDtypeStruct
+    return {
+        "rgb_tm1": s((h, w, 3), jnp.uint8), "height_tm1": s((h, w), jnp.float16),
+        "rgb_t": s((h, w, 3), jnp.uint8), "height_t": s((h, w), jnp.float16),
+        "a_high": s((), i32), "push_k": s((), i32), "push_u": s((), i32), "push_v": s((), i32),
+        "is_random_push": s((), jnp.bool_), "r_t": s((), f32), "done_t": s((), jnp.bool_),
+    }
+
+
+def make_buffer(config: HCLMConfig) -> PrioritizedBuffer:
+    r = config.hrl.replay
+    if r.buffer_size < config.num_envs:
+        raise ValueError(f"replay.buffer_size={r.buffer_size} must hold one batched step of "
+                         f"num_envs={config.num_envs} transitions")
+    return make_prioritized_buffer(r.buffer_size, r.batch_size, r.alpha, r.beta_start,
+                                   transition_spec(config), min_size=r.min_size,
+                                   priority_eps=r.priority_eps)
+
+
+def to_batch(items: Mapping[str, Array], weights: Array) -> HRLBatch:
+    """Replay items [B, ...] -> ``HRLBatch`` (network inputs as float32)."""
+    return HRLBatch(
+        obs_tm1=workspace.network_input(items["rgb_tm1"], items["height_tm1"].astype(jnp.float32)),
+        a_high=items["a_high"], push_k=items["push_k"], push_u=items["push_u"],
+        push_v=items["push_v"], is_random_push=items["is_random_push"], r_t=items["r_t"],
+        done_t=items["done_t"],
+        obs_t=workspace.network_input(items["rgb_t"], items["height_t"].astype(jnp.float32)),
+        weights=weights)
+
+
+def store_and_update(train_config: HRLTrainConfig, buffer: PrioritizedBuffer, n_updates: int,
+                     train_state: HRLTrainState, replay_state, key: Array, items: dict,
+                     failed: Array, epoch: Array, beta: Array):
+    """Add a batch of transitions (priority 0 where ``failed``), then ``n_updates`` updates if the
+    replay can be sampled. Returns (train_state, replay_state, metric sums, updates done)."""
+    n = failed.shape[0]
+    slots = jnp.mod(replay_state.insert_index + jnp.arange(n, dtype=jnp.int32), buffer.max_size)
+    replay_state = buffer.add(replay_state, items)
+    pri = replay_state.priorities
+    replay_state = replay_state.replace(
+        priorities=pri.at[slots].set(jnp.where(failed, 0.0, pri[slots])))
+    metric_names = _UPDATE_METRICS
+
+    def one(i, carry):
+        ts, rs, sums = carry
+        sample = buffer.sample(rs, jax.random.fold_in(key, i), beta)
+        ts, m, priorities = hrl.update_step(ts, to_batch(sample.items, sample.weights), epoch,
+                                            train_config)
+        rs = buffer.update_priorities(rs, sample.indices, priorities)
+        sums = {k: sums[k] + m[k] for k in metric_names}
+        return ts, rs, sums
+
+    zeros = {k: jnp.zeros((), jnp.float32) for k in metric_names}
+
+    def run(args):
+        ts, rs = args
+        return jax.lax.fori_loop(0, n_updates, one, (ts, rs, zeros))
+
+    def skip(args):
+        ts, rs = args
+        return ts, rs, zeros
+
+    ok = buffer.can_sample(replay_state) & (jnp.sum(replay_state.priorities) > 0)
+    train_state, replay_state, sums = jax.lax.cond(ok, run, skip, (train_state, replay_state))
+    return train_state, replay_state, sums, jnp.where(ok, n_updates, 0)
+
+
+_UPDATE_METRICS = ("train/loss", "train/loss_push", "train/loss_high", "train/grad_norm",
+                   "train/push_fraction", "train/tsus_gate_mean", "train/abs_td_push",
+                   "train/abs_td_high", "train/q_high_mean", "train/q_push_max")
+
+
+def _select(mask: Array, new, old):
+    """Per world: ``new`` where ``mask`` [B] else ``old`` (same pytree structure)."""
+    def pick(n, o):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
+    return jax.tree_util.tree_map(pick, new, old)
+
+
+def _strip(state: EnvState) -> EnvState:
+    """The state without ``info`` (reset and step give different info keys; stripping keeps one
+    pytree structure, so every jitted function compiles once)."""
+    return state.replace(info={})
+
+
+# -- the runtime: env + compiled pieces ----------------------------------------------------------
+
+class _Runtime:
+    """The env and the jitted pieces of a run (built once per ``run_hclm``)."""
+
+    def __init__(self, task_name: str, config: HCLMConfig, pick_place_policy):
+        from hclm_jax.env import tasks
+        from hclm_jax.training import rollout
+
+        self.config = config
+        self.option_arg = pick_place_policy  # what the caller passed (cache check)
+        hc = config.hrl
+        env_cfg = EnvConfig(push_reward_weight=hc.push_reward_weight,
+                            pick_place_reward_weight=hc.pick_place_reward_weight)
+        task = tasks.make(task_name) if isinstance(task_name, str) else task_name
+        self.env = Env(task, env_cfg)
+        self.batched = BatchedEnv(self.env)
+        if isinstance(pick_place_policy, str):
+            if pick_place_policy != ORACLE:
+                raise ValueError(f"pick_place_policy must be a callable or {ORACLE!r}, got "
+                                 f"{pick_place_policy!r}")
+            pick_place_policy = rollout.oracle_policy(self.env)
+        self.pick_place_policy = pick_place_policy
+        self.buffer = make_buffer(config)
+        n_updates = hc.updates_per_step * config.num_envs
+        train = _static_train_config(config)
+        self.policy = jax.jit(functools.partial(policy_step, train, config.obs_stride,
+                                                pick_place_policy))
+        self.store_and_update = jax.jit(
+            functools.partial(store_and_update, train, self.buffer, n_updates),
+            donate_argnums=(0, 1))
+        self.select = jax.jit(_select)
+        self.view = jax.jit(functools.partial(dlan_view, stride=config.obs_stride))
+
+    def reset(self, keys: Array) -> EnvState:
+        return _strip(self.batched.reset(keys))
+
+    def step(self, state: EnvState, action: Action) -> tuple[EnvState, dict]:
+        new = self.batched.step(state, action, check=False)
+        return _strip(new), new.info
+
+
+def _static_train_config(config: HCLMConfig) -> HRLTrainConfig:
+    """``config.train`` with the budget fields (unused by ``act`` and ``update_step``) fixed, so
+    that runs differing only in their budget share compiled programs."""
+    hc = dataclasses.replace(config.hrl, epochs=1, validation_episodes=1, test_episodes=1)
+    return dataclasses.replace(config.train, hrl=hc)
+
+
+# One runtime per (task, compiled settings, option): a second run in the same process (a resume,
+# a test) reuses the compiled env and networks. Holds at most a few entries.
+_RUNTIMES: dict = {}
+_MAX_RUNTIMES = 2
+
+
+def _runtime_for(task, config: HCLMConfig, pick_place_policy) -> _Runtime:
+    key = (task if isinstance(task, str) else id(task), _static_train_config(config),
+           config.num_envs, config.obs_stride,
+           pick_place_policy if isinstance(pick_place_policy, str) else id(pick_place_policy))
+    rt = _RUNTIMES.get(key)
+    stale = rt is not None and ((not isinstance(task, str) and rt.env.task is not task)
+                                or (rt.option_arg is not pick_place_policy
+                                    and rt.option_arg != pick_place_policy))
+    if rt is None or stale:
+        if len(_RUNTIMES) >= _MAX_RUNTIMES:
+            _RUNTIMES.pop(next(iter(_RUNTIMES)))
+        _RUNTIMES.pop(key, None)
+        rt = _RUNTIMES[key] = _Runtime(task, config, pick_place_policy)
+    rt.config = config
+    return rt
+
+
+def _episode_keys(first: int, n: int) -> tuple[Array, np.ndarray]:
+    """Reset keys of train episodes first..first+n-1 and their seeds."""
+    from hclm_jax.training import rollout
+
+    seeds = seeds_lib.train_seeds(n, first)
+    reset_keys, _ = rollout.episode_keys(seeds)
+    return reset_keys, seeds
+
+
+# -- evaluation ------------------------------------------------------------------------------------
+
+def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> dict:
+    """Greedy episodes (both epsilons 0 unless ``exploration`` says otherwise) on ``seeds``,
+    ``num_envs`` at a time; each episode depends only on its seed.
+
+    Returns a flat dict: success_rate, mean_episode_length, mean_reward (per executed step),
+    push_count / pick_place_count / fallback_count (per episode), physics_failures, episodes,
+    env_steps_per_s.
+    """
+    from hclm_jax.training import rollout
+
+    cfg = rt.config
+    exp = cfg.hrl.exploration
+    eps_h = jnp.float32(exploration.high_level_epsilon(exp, training=False))
+    eps_p = exploration.push_epsilon(jnp.float32(0), exp, training=False)
+    seeds = np.asarray(seeds, np.int64).reshape(-1)
+    key = jax.random.PRNGKey(0) if key is None else key
+    b = cfg.num_envs
+    t0 = time.perf_counter()
+    out = {k: [] for k in ("success", "length", "reward", "push", "pick", "fallback", "failed")}
+    env_steps = 0
+    max_steps = int(rt.env.task.max_steps)
+    for lo in range(0, len(seeds), b):
+        chunk = seeds[lo:lo + b]
+        n = len(chunk)
+        batch = np.concatenate([chunk, np.full(b - n, chunk[-1], np.int64)])
+        reset_keys, _ = rollout.episode_keys(batch)
+        state = rt.reset(reset_keys)
+        ended = np.zeros(b, bool)
+        ended[n:] = True
+        acc = {k: np.zeros(b) for k in ("reward", "push", "pick", "fallback", "failed")}
+        for t in range(max_steps):
+            ended |= np.asarray(state.done)
+            if ended.all():
+                break
+            action, rec = rt.policy(variables, jax.random.fold_in(key, lo * max_steps + t),
+                                    state, eps_h, eps_p)
+            new, info = rt.step(state, action)
+            active = ~ended
+            acc["reward"] += np.where(active, np.nan_to_num(np.asarray(new.reward)), 0.0)
+            prim = np.asarray(action.primitive)
+            acc["push"] += active & (prim == PUSH)
+            acc["pick"] += active & (prim == PICK_PLACE)
+            acc["fallback"] += active & np.asarray(rec["fallback"])
+            acc["failed"] += active & np.asarray(info["physics_failed"])
+            env_steps += int(active[:n].sum())
+            state = rt.select(jnp.asarray(active), new, state)
+        out["success"].append(np.asarray(state.success)[:n])
+        out["length"].append(np.asarray(state.steps)[:n])
+        for k in ("reward", "push", "pick", "fallback", "failed"):
+            out[k].append(acc[k][:n])
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+    wall = time.perf_counter() - t0
+    steps = max(float(cat["length"].sum()), 1.0)
+    mean = lambda a: float(np.mean(a)) if len(a) else float("nan")
+    return {
+        "success_rate": mean(cat["success"]), "mean_episode_length": mean(cat["length"]),
+        "mean_reward": float(cat["reward"].sum() / steps), "push_count": mean(cat["push"]),
+        "pick_place_count": mean(cat["pick"]), "fallback_count": mean(cat["fallback"]),
+        "physics_failures": int(cat["failed"].sum()), "episodes": int(len(seeds)),
+        "env_steps_per_s": env_steps / max(wall, 1e-9), "wall_s": wall,
+        "success": [bool(s) for s in cat["success"]],
+        "length": [int(x) for x in cat["length"]],
+    }
+
+
+def _eval_metrics(prefix: str, ev: dict) -> dict:
+    return {f"{prefix}/{k}": v for k, v in ev.items() if k not in ("success", "length")}
+
+
+# -- checkpoints ---------------------------------------------------------------------------------
+
+def _example_obs(config: HCLMConfig) -> Array:
+    return jnp.zeros((1, *config.train.dlan.image_shape, 6), jnp.float32)
+
+
+def abstract_checkpoint(config: HCLMConfig) -> dict:
+    """Shapes and dtypes of a checkpoint's pytree (restore target; nothing computed or loaded)."""
+    x = _example_obs(config)
+
+    def build(k):
+        variables = dict(DLAN(config.train.dlan).init(k, x))
+        return _ckpt_tree(hrl.init_train_state(k, config.train, x, variables=variables), 0,
+                          jax.random.PRNGKey(0), 0, 0, 0)
+
+    return jax.eval_shape(build, jax.random.PRNGKey(0))
+
+
+def _ckpt_tree(train_state, epoch, key, episodes_started, env_steps, updates) -> dict:
+    """Replay-free state of a run (what a checkpoint holds); counters are int32 scalars."""
+    return {"train_state": train_state, "epoch": jnp.asarray(epoch, jnp.int32),
+            "rng": jnp.asarray(key, jnp.uint32),
+            "episodes_started": jnp.asarray(episodes_started, jnp.int32),
+            "env_steps": jnp.asarray(env_steps, jnp.int32),
+            "updates": jnp.asarray(updates, jnp.int32)}
+
+
+def load_train_state(run_dir, step: int | str = "best") -> tuple[HRLTrainState, HCLMConfig, dict]:
+    """(DLAN train state, config, meta) of a run directory's checkpoint ("best", "latest" or an
+    epoch number). Raises ``checkpoints.CheckpointError``."""
+    root = checkpoints.checkpoint_root(run_dir)
+    config = config_from_checkpoint(root)
+    mgr = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
+    tree, meta = mgr.restore(abstract_checkpoint(config), step)
+    return tree["train_state"], config, meta
+
+
+# -- the loop --------------------------------------------------------------------------------------
+
+def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
+    """(policy or "oracle", description) of the frozen pick&place option."""
+    from hclm_jax.env import tasks
+
+    if pick_place_policy is not None:
+        if isinstance(pick_place_policy, str):
+            return pick_place_policy, "oracle (task's scripted oracle: the oracle-options ablation)"
+        name = getattr(pick_place_policy, "__qualname__", None) or type(pick_place_policy).__name__
+        return pick_place_policy, f"given callable {name}"
+    clean = task_name[len(tasks.CLUTTERED_PREFIX):] if task_name.startswith(
+        tasks.CLUTTERED_PREFIX) else task_name
+    if config.pick_place_checkpoint is None:
+        raise ValueError(
+            f"HCLM needs a frozen pick&place option for {task_name!r}: pass pick_place_policy, or "
+            f"set HCLMConfig.pick_place_checkpoint to a BC run of the clean task; train one with "
+            f"`python -m experiments.train --task {clean} --method two-stream`")
+    from hclm_jax.training import bc_train
+
+    agent, bc_cfg, step = bc_train.load_agent(config.pick_place_checkpoint, "best")
+    if bc_cfg.task != clean:
+        raise ValueError(f"pick_place_checkpoint {config.pick_place_checkpoint} was trained on "
+                         f"{bc_cfg.task!r}; {task_name!r} needs one of {clean!r}")
+    return agent.policy, f"bc {bc_cfg.method} {config.pick_place_checkpoint} (step {step})"
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(checkpoints.to_jsonable(obj), indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLike,
+             pick_place_policy: PickPlacePolicy | str | None = None, resume: bool = False, *,
+             init_variables: dict | None = None,
+             epoch_callback: Callable[[int, HRLTrainState], None] | None = None,
+             validation_seeds=None, test_seeds=None) -> dict:
+    """Train HCLM on ``task_name`` (a cluttered task) and test the best checkpoint.
+
+    Args:
+      task_name: ``hclm_jax.env.tasks.names()`` entry (normally ``cluttered-...``), or a
+        ``Task`` object (tests).
+      config: ``HCLMConfig`` (``preset_config``).
+      run_dir: writes ``metrics.jsonl``, ``checkpoints/`` and ``results.json`` here.
+      pick_place_policy: the frozen pick&place option ``(key, state) -> (Action, valid)`` for one
+        world (e.g. ``bc_train.TransporterAgent.policy``); ``"oracle"`` uses the task's oracle
+        (an "oracle options" ablation, and the tests' option); None loads
+        ``config.pick_place_checkpoint`` (a BC run of the clean task), failing with a message
+        saying how to train one.
+      resume: continue from the latest checkpoint of ``run_dir``; without it existing
+        checkpoints or results are an error (nothing is overwritten).
+      init_variables: ready DLAN variables for a fresh run (tests: a fast NumPy init).
+      epoch_callback: called as ``f(epoch, train_state)`` before each training epoch (0-based).
+      validation_seeds, test_seeds: default ``seeds.validation_seeds(validation_episodes)`` and
+        ``seeds.test_seeds(test_episodes)``.
+    Returns:
+      The results dict written to ``results.json``.
+    """
+    from hclm_jax import runtime as runtime_lib
+
+    t_start = time.perf_counter()
+    task_obj = task_name if isinstance(task_name, Task) else None
+    task_name = task_obj.name if task_obj is not None else task_name
+    run_dir = Path(run_dir)
+    results_path = run_dir / RESULTS_FILE
+    if results_path.exists() and not resume:
+        raise FileExistsError(f"{results_path} exists; choose another run directory or resume")
+    policy_obj, option_name = _resolve_pick_place(task_name, config, pick_place_policy)
+    hc = config.hrl
+    ckpt_cfg = {"task": task_name, **config.checkpoint_config()}
+    mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", ckpt_cfg, metric=BEST_METRIC)
+    latest = mgr.latest_step()
+    if latest is not None and not resume:
+        raise checkpoints.CheckpointError(
+            f"{mgr.root} already holds checkpoints (latest epoch {latest}); pass resume=True "
+            "(--resume) to continue, or choose another run directory")
+    rt = _runtime_for(task_obj if task_obj is not None else task_name, config, policy_obj)
+    resumed_from = None
+    if latest is not None:
+        tree, _ = mgr.restore(abstract_checkpoint(config), "latest")
+        train_state = jax.tree_util.tree_map(jnp.asarray, tree["train_state"])
+        epoch, run_key = int(tree["epoch"]), jnp.asarray(tree["rng"], jnp.uint32)
+        episodes_started, env_steps = int(tree["episodes_started"]), int(tree["env_steps"])
+        updates = int(tree["updates"])
+        resumed_from = epoch
+    else:
+        run_key = jax.random.PRNGKey(config.seed)
+        train_state = hrl.init_train_state(jax.random.fold_in(run_key, 0), config.train,
+                                           _example_obs(config), variables=init_variables)
+        epoch = episodes_started = env_steps = updates = 0
+    val_seeds = (seeds_lib.validation_seeds(hc.validation_episodes) if validation_seeds is None
+                 else np.asarray(validation_seeds, np.int64))
+    tst_seeds = (seeds_lib.test_seeds(hc.test_episodes) if test_seeds is None
+                 else np.asarray(test_seeds, np.int64))
+    writer = metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir))
+    k_act, k_upd = jax.random.fold_in(run_key, 1), jax.random.fold_in(run_key, 2)
+    exp = hc.exploration
+    eps_high = jnp.float32(exploration.high_level_epsilon(exp, training=True))
+    b = config.num_envs
+    replay_state = rt.buffer.init()
+    state = None
+    ep = {}  # per-world counters of the running episodes
+    bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
+                                   epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
+    while epoch < hc.epochs:
+        if epoch_callback is not None:  # a host copy: the device state is donated to updates
+            epoch_callback(epoch, jax.device_get(train_state))
+        t_epoch = time.perf_counter()
+        if state is None:  # fresh worlds (start, or resume)
+            keys, _ = _episode_keys(episodes_started, b)
+            episodes_started += b
+            state = rt.reset(keys)
+            ep = {k: np.zeros(b) for k in ("reward", "push", "pick")}
+        finished = {k: [] for k in ("success", "length", "reward", "push", "pick")}
+        sums = {k: 0.0 for k in _UPDATE_METRICS}
+        n_upd = n_failed = n_clipped = n_random = n_fallback = n_push = steps_epoch = 0
+        while len(finished["success"]) < hc.episodes_per_epoch:
+            frac = len(finished["success"]) / hc.episodes_per_epoch
+            eps_push = exploration.push_epsilon(jnp.float32(epoch + frac), exp, training=True)
+            beta = hc.replay.beta_start + (hc.replay.beta_end - hc.replay.beta_start) * min(
+                (epoch + frac) / hc.epochs, 1.0)
+            action, rec = rt.policy(train_state.variables, jax.random.fold_in(k_act, env_steps),
+                                    state, eps_high, eps_push)
+            new, info = rt.step(state, action)
+            failed = info["physics_failed"]
+            terminal = new.success | info["task_failed"] | failed
+            rgb_t, height_t = rt.view(new.obs.rgb, new.obs.height)
+            items = {"rgb_tm1": rec["rgb"], "height_tm1": rec["height"], "rgb_t": rgb_t,
+                     "height_t": height_t, "a_high": rec["a_high"], "push_k": rec["push_k"],
+                     "push_u": rec["push_u"], "push_v": rec["push_v"],
+                     "is_random_push": rec["is_random_push"],
+                     "r_t": jnp.where(failed, 0.0, new.reward).astype(jnp.float32),
+                     "done_t": terminal}
+            train_state, replay_state, s, n = rt.store_and_update(
+                train_state, replay_state, jax.random.fold_in(k_upd, env_steps), items, failed,
+                jnp.int32(epoch), jnp.float32(beta))
+            n = int(n)
+            if env_steps == 0 or (resumed_from is not None and steps_epoch == 0):
+                log.info("first batched step done (compiles included) at %.1f s",
+                         time.perf_counter() - t_start)
+            if n:
+                for k, v in jax.device_get(s).items():
+                    sums[k] += float(v)
+            n_upd += n
+            env_steps += 1
+            steps_epoch += 1
+            # host bookkeeping
+            prim = np.asarray(action.primitive)
+            failed_np = np.asarray(failed)
+            done = np.asarray(new.done)
+            ep["reward"] += np.nan_to_num(np.asarray(new.reward)) * ~failed_np
+            ep["push"] += prim == PUSH
+            ep["pick"] += prim == PICK_PLACE
+            n_failed += int(failed_np.sum())
+            n_clipped += int(np.asarray(info["action_clipped"]).sum())
+            n_push += int((prim == PUSH).sum())
+            n_random += int((np.asarray(rec["is_random_push"]) & (prim == PUSH)).sum())
+            n_fallback += int(np.asarray(rec["fallback"]).sum())
+            if done.any():
+                succ, length = np.asarray(new.success), np.asarray(new.steps)
+                for i in np.nonzero(done)[0]:
+                    finished["success"].append(bool(succ[i]) and not failed_np[i])
+                    finished["length"].append(int(length[i]))
+                    for k in ("reward", "push", "pick"):
+                        finished[k].append(float(ep[k][i]))
+                        ep[k][i] = 0.0
+                bar.update(int(done.sum()))
+                keys, _ = _episode_keys(episodes_started, b)
+                # Worlds that are done take the next unused seeds, in world order.
+                order = np.cumsum(done) - 1
+                keys = keys[np.where(done, order, 0)]
+                episodes_started += int(done.sum())
+                state = rt.select(jnp.asarray(done), rt.reset(keys), new)
+            else:
+                state = new
+        train_wall = time.perf_counter() - t_epoch
+        record = {"epoch": epoch + 1, "train/episodes": len(finished["success"]),
+                  "train/success_rate": float(np.mean(finished["success"])),
+                  "train/mean_episode_length": float(np.mean(finished["length"])),
+                  "train/mean_reward": float(np.sum(finished["reward"]) / max(np.sum(finished["length"]), 1)),
+                  "train/push_count": float(np.mean(finished["push"])),
+                  "train/pick_place_count": float(np.mean(finished["pick"])),
+                  "train/random_push_fraction": n_random / max(n_push, 1),
+                  "train/fallback_pushes": n_fallback, "train/physics_failures": n_failed,
+                  "train/actions_clipped": n_clipped, "train/env_steps": steps_epoch * b,
+                  "train/env_steps_per_s": steps_epoch * b / max(train_wall, 1e-9),
+                  "train/updates": n_upd, "train/updates_total": updates + n_upd,
+                  "train/replay_size": int(replay_state.size),
+                  "train/epsilon_push": float(eps_push), "train/beta": beta,
+                  "train/wall_s": train_wall}
+        record.update({k: (v / n_upd if n_upd else None) for k, v in sums.items()})
+        updates += n_upd
+        epoch += 1
+        log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch, train_wall,
+                 steps_epoch * b, n_upd)
+        ev = evaluate(rt, train_state.variables, val_seeds, jax.random.fold_in(run_key, 3))
+        log.info("epoch %d validated: success %.2f in %.1f s", epoch, ev["success_rate"],
+                 ev["wall_s"])
+        record.update(_eval_metrics("eval", ev))
+        mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, episodes_started, env_steps,
+                                   updates), {k: v for k, v in record.items() if k.startswith("eval/")})
+        writer.write(epoch, record)
+        bar.set_postfix(val_success=f"{ev['success_rate']:.2f}")
+    bar.close()
+    # -- test the best checkpoint
+    best = mgr.best_step()
+    tree, meta = mgr.restore(abstract_checkpoint(config), "best")
+    best_vars = jax.tree_util.tree_map(jnp.asarray, tree["train_state"]).variables
+    test = evaluate(rt, best_vars, tst_seeds, jax.random.fold_in(run_key, 4))
+    writer.write(epoch, _eval_metrics("test", test))
+    ts_cfg = config.train.dlan.two_stream
+    results = {
+        "task": task_name, "method": "hclm",
+        "test_success_rate": test["success_rate"],
+        "test_mean_episode_length": test["mean_episode_length"],
+        "test_mean_reward": test["mean_reward"], "test_episodes": test["episodes"],
+        "test_push_count": test["push_count"], "test_pick_place_count": test["pick_place_count"],
+        "test_physics_failures": test["physics_failures"],
+        "test_seeds": [int(s) for s in tst_seeds], "test_success": test["success"],
+        "test_length": test["length"],
+        "validation_seeds": [int(s) for s in val_seeds],
+        "train_seeds": {"first": 0, "count": int(episodes_started),
+                        "rule": "seeds.train_seeds(count): even seeds 0, 2, ..."},
+        "best_epoch": int(best), "best_validation_success_rate":
+            meta.get("metrics", {}).get(BEST_METRIC),
+        "epochs": int(epoch), "env_steps": int(env_steps) * b, "updates": int(updates),
+        "resumed_from_epoch": resumed_from,
+        "clip_weights_used": bool(ts_cfg.use_clip),
+        "clip_weights": ts_cfg.clip_weights if ts_cfg.use_clip else None,
+        "pick_place_option": option_name,
+        "obs_stride": config.obs_stride,
+        "device": runtime_lib.device_description(),
+        # The run's wall time over all its sessions (resumes included), and this session's.
+        "wall_time_s": writer.wall_time(), "session_wall_time_s": time.perf_counter() - t_start,
+        "config": checkpoints.to_jsonable(config),
+    }
+    if not ts_cfg.use_clip:
+        results["note"] = ("no CLIP weights: DLAN's RGB stream is the lighter encoder trained from "
+                           "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(results_path, results)
+    return results
+
+
+# -- the whole pipeline (body of ``python -m experiments.train --method hclm``) ------------------
+
+def clean_task_name(task_name: str) -> str:
+    """``cluttered-X`` -> ``X`` (the task whose BC pick&place option HCLM freezes)."""
+    from hclm_jax.env import tasks
+
+    p = tasks.CLUTTERED_PREFIX
+    return task_name[len(p):] if task_name.startswith(p) else task_name
+
+
+def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.PathLike | None = None,
+                 data_dir: str | os.PathLike = "data/demos", clip_weights: str | None = None,
+                 resume: bool = False, progress: bool = True,
+                 pick_place_checkpoint: str | None = None,
+                 bc_run_dir: str | os.PathLike | None = None, **overrides) -> dict:
+    """Demos (if missing) -> two-stream BC of the clean task (if missing) -> HCLM -> test.
+
+    Args:
+      task_name: cluttered task, e.g. ``cluttered-block-insertion``.
+      preset: ``small`` or ``default``, used for both the BC run and HCLM.
+      run_dir: HCLM run directory (default ``runs/<task>-hclm``).
+      data_dir: where demo datasets live (``bc_train.default_dataset_path``).
+      clip_weights: CLIP RN50 .npz for the BC option and DLAN (None: lighter RGB encoder).
+      resume: continue a killed HCLM run (a BC run without results is always resumed).
+      pick_place_checkpoint: an existing BC run to use; default ``bc_run_dir``, trained first
+        when it has no ``results.json``.
+      bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
+      overrides: ``num_envs``, ``seed`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
+        ``validation_episodes``, ``test_episodes`` (HRLConfig); None values are ignored.
+    """
+    from hclm_jax.training import bc_train
+
+    clean = clean_task_name(task_name)
+    if pick_place_checkpoint is None:
+        bc_dir = Path(bc_run_dir or f"runs/{clean}-two-stream")
+        if not (bc_dir / RESULTS_FILE).exists():
+            bc_cfg = bc_train.preset_config(preset, clean, "two-stream", clip_weights)
+            dataset = bc_train.default_dataset_path(data_dir, clean, bc_cfg.n_demos)
+            bc_train.run_experiment(bc_cfg, bc_dir, dataset,
+                                    resume=(bc_dir / "checkpoints").exists(), progress=progress)
+        pick_place_checkpoint = str(bc_dir)
+    top = {k: overrides.pop(k) for k in ("num_envs", "seed") if k in overrides}
+    hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
+                                            "test_episodes") if k in overrides}
+    if overrides:
+        raise ValueError(f"unknown overrides {sorted(overrides)}")
+    cfg = preset_config(preset, pick_place_checkpoint, clip_weights, progress=progress, **top)
+    cfg = with_hrl(cfg, **hrl_kw)
+    return run_hclm(task_name, cfg, run_dir or f"runs/{task_name}-hclm", resume=resume)

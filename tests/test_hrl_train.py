@@ -1,0 +1,190 @@
+"""HCLM's hierarchical training loop (issue 5 items 4-6): replay items keep their dtypes, DLAN
+pixels map back to heightmap pixels, the small preset runs end to end (checkpoints, metrics.jsonl,
+results.json) with the task oracle as the frozen pick&place option ("oracle options"), and a
+resumed run continues from its checkpoint.
+
+The end-to-end run uses a test-defined two-block task (``TinyPlaceTask``: progress + oracle) so
+that the MJX compile stays small; ``HCLM_TEST_TASK=cluttered-block-insertion`` runs the same tests
+on the real cluttered task (slower compile).
+"""
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hclm_jax import workspace as ws
+from hclm_jax.env.task import BlocksTask, OracleAction
+from hclm_jax.networks.dlan import DLAN
+from hclm_jax.training import checkpoints, hrl_train, metrics
+
+GOAL_XY = (0.5, 0.3)
+
+
+class TinyPlaceTask(BlocksTask):
+    """Two loose blocks; progress 1 once block 0 lies within 3 cm of ``GOAL_XY``. The oracle picks
+    block 0 at its centre pixel and places it on the goal (privileged state)."""
+
+    def __init__(self):
+        super().__init__(n_blocks=2, n_active=2, max_steps=3)
+        self.name = "tiny-place"
+
+    def _xy(self, scene, pstate):
+        obj = np.nonzero(scene.ids.free)[0][0]
+        return pstate.data.xpos[scene.ids.body[obj], :2]
+
+    def progress(self, scene, pstate, fields, goal):
+        d = jnp.linalg.norm(self._xy(scene, pstate) - jnp.asarray(GOAL_XY))
+        return (d < 0.03).astype(jnp.float32)
+
+    def oracle(self, key, scene, pstate, fields, obs, goal):
+        xy = self._xy(scene, pstate)
+        u, v = ws.xy_to_pixel(xy[0], xy[1])
+        gu, gv = ws.xy_to_pixel(*GOAL_XY)
+        p0 = jnp.clip(jnp.stack([u, v]), 0, jnp.array([ws.HEIGHT - 1, ws.WIDTH - 1]))
+        return OracleAction(p0=p0, p1=jnp.stack([gu, gv]).astype(jnp.int32),
+                            rot=jnp.int32(0), valid=jnp.bool_(True))
+
+
+_TASK = TinyPlaceTask()
+
+
+def _task():
+    """One task object for every run of this file, so the runs share compiled programs."""
+    return os.environ.get("HCLM_TEST_TASK") or _TASK
+
+
+def _config(epochs=1):
+    cfg = hrl_train.preset_config("small", progress=False)
+    return hrl_train.with_hrl(cfg, epochs=epochs, episodes_per_epoch=2, validation_episodes=2,
+                              test_episodes=2)
+
+
+def numpy_variables(config, seed=0):
+    """Glorot-uniform kernels, zero biases, by NumPy (``DLAN.init`` is slow to compile here)."""
+    rng = np.random.default_rng(seed)
+    x = jnp.zeros((1, *config.train.dlan.image_shape, 6), jnp.float32)
+    shapes = jax.eval_shape(DLAN(config.train.dlan).init, jax.random.PRNGKey(0), x)
+
+    def leaf(path, s):
+        if "kernel" in jax.tree_util.keystr(path):
+            fan = int(np.prod(s.shape[:-2])) * (s.shape[-2] + s.shape[-1])
+            lim = np.sqrt(6.0 / fan)
+            return jnp.asarray(rng.uniform(-lim, lim, size=s.shape), s.dtype)
+        return jnp.zeros(s.shape, s.dtype)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
+# -- cheap unit tests ----------------------------------------------------------------------------
+
+def test_config_checks():
+    cfg = hrl_train.preset_config("small")
+    assert cfg.obs_stride == 4 and cfg.train.dlan.image_shape == (80, 40)
+    default = hrl_train.preset_config("default")
+    assert default.obs_stride == 1 and default.hrl.validation_episodes == 100
+    assert default.hrl.test_episodes == 100 and default.num_envs == 64
+    with pytest.raises(ValueError, match="image_shape"):
+        hrl_train.HCLMConfig(train=cfg.train, obs_stride=2)
+    with pytest.raises(ValueError, match="unknown preset"):
+        hrl_train.preset_config("huge")
+    # The budget is not part of what a resume must agree with.
+    assert hrl_train.with_hrl(cfg, epochs=7).checkpoint_config() == cfg.checkpoint_config()
+
+
+def test_missing_option_says_how_to_train_it(tmp_path):
+    with pytest.raises(ValueError, match="--task block-insertion --method two-stream"):
+        hrl_train.run_hclm("cluttered-block-insertion", _config(), tmp_path / "run")
+
+
+def test_dlan_view_and_pixels():
+    rgb = np.arange(320 * 160 * 3, dtype=np.uint32).reshape(320, 160, 3).astype(np.uint8)
+    height = np.linspace(0, 0.2, 320 * 160, dtype=np.float32).reshape(320, 160)
+    r, h = hrl_train.dlan_view(jnp.asarray(rgb), jnp.asarray(height), 4)
+    assert r.dtype == jnp.uint8 and h.dtype == jnp.float16
+    assert r.shape == (80, 40, 3) and h.shape == (80, 40)
+    p = hrl_train.dlan_to_env_pixel(jnp.array([[0, 0], [5, 7], [79, 39]]), 4)
+    np.testing.assert_array_equal(p, [[2, 2], [22, 30], [318, 158]])
+    # DLAN pixel (5, 7) shows heightmap pixel (22, 30).
+    np.testing.assert_array_equal(r[5, 7], rgb[22, 30])
+
+
+def test_replay_keeps_dtypes():
+    cfg = _config()
+    buf = hrl_train.make_buffer(cfg)
+    spec = hrl_train.transition_spec(cfg)
+    items = {k: jnp.ones((3, *s.shape), s.dtype) for k, s in spec.items()}
+    items["height_t"] = jnp.full((3, 80, 40), 0.0123, jnp.float16)
+    st = buf.add(buf.init(), items)
+    sample = buf.sample(st, jax.random.PRNGKey(0))
+    for k, s in spec.items():
+        assert st.storage[k].dtype == s.dtype, k
+        assert sample.items[k].dtype == s.dtype, k
+    assert spec["rgb_tm1"].dtype == jnp.uint8 and spec["height_tm1"].dtype == jnp.float16
+    assert float(sample.items["height_t"][0, 0, 0]) == float(np.float16(0.0123))
+    batch = hrl_train.to_batch(sample.items, sample.weights)
+    assert batch.obs_tm1.shape == (2, 80, 40, 6) and batch.obs_tm1.dtype == jnp.float32
+
+
+# -- end to end (one compile of env, policy and update, shared by the two tests) -----------------
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    cfg = _config(epochs=1)
+    run_dir = tmp_path_factory.mktemp("hclm") / "run"
+    seen = []
+    res = hrl_train.run_hclm(_task(), cfg, run_dir, pick_place_policy="oracle",
+                             init_variables=numpy_variables(cfg),
+                             epoch_callback=lambda e, s: seen.append(e))
+    return cfg, run_dir, res, seen
+
+
+def test_small_preset_end_to_end(first_run):
+    cfg, run_dir, res, seen = first_run
+    assert seen == [0]
+    assert (run_dir / "results.json").exists()
+    on_disk = json.loads((run_dir / "results.json").read_text())
+    assert on_disk["test_episodes"] == 2 and len(on_disk["test_seeds"]) == 2
+    assert all(s % 2 == 1 for s in on_disk["test_seeds"])  # test seeds are odd
+    assert 0.0 <= on_disk["test_success_rate"] <= 1.0
+    assert 1.0 <= on_disk["test_mean_episode_length"] <= 8
+    assert on_disk["pick_place_option"].startswith("oracle")
+    assert on_disk["clip_weights_used"] is False and on_disk["best_epoch"] == 1
+    assert on_disk["epochs"] == 1 and on_disk["resumed_from_epoch"] is None
+    assert on_disk["config"]["num_envs"] == 2
+    recs = metrics.read_metrics(run_dir)
+    train = [r for r in recs if "train/episodes" in r]
+    assert len(train) == 1 and train[0]["epoch"] == 1
+    r = train[0]
+    assert r["train/episodes"] >= 2 and r["train/env_steps"] >= 2
+    assert r["train/push_count"] + r["train/pick_place_count"] >= 1
+    assert r["train/updates"] > 0 and np.isfinite(r["train/loss"])
+    assert 0.0 <= r["eval/success_rate"] <= 1.0 and r["eval/episodes"] == 2
+    assert r["train/physics_failures"] >= 0 and r["train/env_steps_per_s"] > 0
+    assert any("test/success_rate" in x for x in recs)
+    mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", None)
+    assert mgr.steps() == [1]
+
+
+def test_resume_continues_from_checkpoint(first_run):
+    cfg, run_dir, _, _ = first_run
+    saved, _, meta = hrl_train.load_train_state(run_dir, "latest")
+    assert meta["step"] == 1
+    seen = []
+    res = hrl_train.run_hclm(_task(), hrl_train.with_hrl(cfg, epochs=2), run_dir,
+                             pick_place_policy="oracle", resume=True,
+                             epoch_callback=lambda e, s: seen.append((e, s)))
+    assert [e for e, _ in seen] == [1]  # the epoch counter continues
+    jax.tree_util.tree_map(np.testing.assert_array_equal, seen[0][1].params, saved.params)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, seen[0][1].opt_state, saved.opt_state)
+    assert int(seen[0][1].step) == int(saved.step)
+    assert res["resumed_from_epoch"] == 1 and res["epochs"] == 2
+    epochs = [r["epoch"] for r in metrics.read_metrics(run_dir) if "train/episodes" in r]
+    assert epochs == [1, 2]
+    mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", None)
+    assert mgr.latest_step() == 2
+    # Without resume, nothing is overwritten.
+    with pytest.raises(FileExistsError, match="results.json"):
+        hrl_train.run_hclm(_task(), cfg, run_dir, pick_place_policy="oracle")
