@@ -1,12 +1,21 @@
 """Benchmarks (DESIGN section 10). Speed targets are checked here, never in tests.
 
     python -m experiments.bench --what env [--batch-sizes 1,16,256] [--blocks 12] [--iters 5]
+    python -m experiments.bench --what oracle [--tasks block-insertion,...] [--episodes 100]
+        [--batch-size 100]
 
 ``--what env``: primitives/s (one primitive = push or pick&place, settling and the heightmap of
 the result included) and heightmaps/s against batch size, physics steps and simulated seconds
-per primitive, compile times and peak memory, on whatever device JAX uses (printed). Actions are
+per primitive, compile times (all sizes compiled at once, in parallel threads, before any is
+timed) and peak memory, on whatever device JAX uses (printed). Actions are
 random: half pushes, half pick&places, each starting on a random visible object pixel. Results
 are printed as a table and appended as JSON lines to ``--out`` if given.
+
+``--what oracle``: each task's scripted oracle on ``--episodes`` test-seed episodes, run
+``--batch-size`` at a time after one untimed warm-up batch on validation seeds (compilation):
+success rate, mean episode length, episodes/s, demos/s (successful episodes/s) and env-steps/s,
+compile time. Default tasks: all twelve (the cluttered ones are references: the oracle does not
+push).
 """
 from __future__ import annotations
 
@@ -53,6 +62,38 @@ def random_actions(key, obs):
     return jax.vmap(one)(keys, obs.segmentation)
 
 
+def _compile_all(batch_sizes, reset, step, acts, render) -> dict:
+    """{batch: {"reset", "step", "acts", "render": compiled executables, "compile_s"} or the
+    exception}: every batch size compiled ahead of the timed runs, in parallel threads (XLA
+    compiles outside the GIL), so that compile time does not add up over sizes."""
+    import concurrent.futures
+
+    import jax
+    import jax.numpy as jnp
+
+    key_s = jax.ShapeDtypeStruct((2,), jnp.uint32)
+
+    def one(b):
+        t0 = time.perf_counter()
+        keys = jax.ShapeDtypeStruct((b, 2), jnp.uint32)
+        st = jax.eval_shape(reset, keys)
+        a = jax.eval_shape(acts, key_s, st.obs)
+        out = {"reset": reset.lower(keys).compile(), "step": step.lower(st, a).compile(),
+               "acts": acts.lower(key_s, st.obs).compile(), "render": render.lower(st).compile()}
+        out["compile_s"] = time.perf_counter() - t0
+        return out
+
+    res = {}
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(batch_sizes)) as pool:
+        futures = {b: pool.submit(one, b) for b in batch_sizes}
+        for b, f in futures.items():
+            try:
+                res[b] = f.result()
+            except Exception as e:  # noqa: BLE001  (reported with that size's row)
+                res[b] = e
+    return res
+
+
 def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | None = None):
     import jax
     import numpy as np
@@ -75,34 +116,39 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     print(f"scene: {n_blocks} loose 4 cm blocks, timestep {dt} s, "
           f"{env.scene.mj_model.nv} dofs, max_geom_pairs/contact points "
           f"{[float(env.scene.mj_model.numeric_data[i]) for i in range(env.scene.mj_model.nnumeric)]}")
+    compiled = _compile_all(batch_sizes, reset, step, acts, render)
     header = f"{'B':>6} {'prim/s':>10} {'hmaps/s':>10} {'steps/prim':>10} {'sim s/prim':>10} " \
              f"{'compile s':>10} {'peak MB':>9}"
     print(header)
     rows = []
     for b in batch_sizes:
         try:
+            fns = compiled[b]
+            if isinstance(fns, Exception):
+                raise fns
+            reset_b, step_b, acts_b, render_b = fns["reset"], fns["step"], fns["acts"], fns["render"]
             key = jax.random.PRNGKey(0)
             keys = jax.random.split(key, b)
             t0 = time.perf_counter()
-            state = jax.block_until_ready(reset(keys))
-            t_reset = time.perf_counter() - t0
-            a = acts(jax.random.PRNGKey(1), state.obs)
+            state = jax.block_until_ready(reset_b(keys))
+            t_reset_run = time.perf_counter() - t0
+            a = acts_b(jax.random.PRNGKey(1), state.obs)
             t0 = time.perf_counter()
-            state = jax.block_until_ready(step(state, a))
-            t_step = time.perf_counter() - t0
-            jax.block_until_ready(render(state))
+            state = jax.block_until_ready(step_b(state, a))
+            t_first_step = time.perf_counter() - t0
+            jax.block_until_ready(render_b(state))
             # Timed: iters steps, each with fresh random actions (action sampling included).
             n_phys = []
             t0 = time.perf_counter()
             for i in range(iters):
-                a = acts(jax.random.PRNGKey(10 + i), state.obs)
-                state = step(state, a)
+                a = acts_b(jax.random.PRNGKey(10 + i), state.obs)
+                state = step_b(state, a)
                 n_phys.append(state.info["physics_steps"])
             jax.block_until_ready(state)
             t_steps = time.perf_counter() - t0
             t0 = time.perf_counter()
             for _ in range(iters):
-                hm = render(state)
+                hm = render_b(state)
             jax.block_until_ready(hm)
             t_render = time.perf_counter() - t0
             phys = float(np.mean(np.asarray(n_phys)))
@@ -111,7 +157,8 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
                 "what": "env", "device": device, "batch": b, "blocks": n_blocks,
                 "primitives_per_s": b * iters / t_steps, "heightmaps_per_s": b * iters / t_render,
                 "physics_steps_per_primitive": phys, "sim_seconds_per_primitive": phys * dt,
-                "compile_reset_s": t_reset, "compile_step_s": t_step,
+                "compile_s": fns["compile_s"], "reset_run_s": t_reset_run,
+                "first_step_s": t_first_step,
                 "peak_memory_mb": _peak_memory_bytes() / 2**20, "iters": iters,
                 "physics_failed_envs": failed, "timestep": dt,
             }
@@ -122,7 +169,50 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
             continue
         rows.append(row)
         print(f"{b:>6} {row['primitives_per_s']:>10.1f} {row['heightmaps_per_s']:>10.1f} "
-              f"{phys:>10.1f} {phys * dt:>10.2f} {t_reset + t_step:>10.1f} {row['peak_memory_mb']:>9.0f}")
+              f"{phys:>10.1f} {phys * dt:>10.2f} {fns['compile_s']:>10.1f} {row['peak_memory_mb']:>9.0f}")
+        sys.stdout.flush()
+        if out:
+            with open(out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+    return rows
+
+
+def bench_oracle(task_names, episodes: int, batch_size: int, out):
+    """Oracle success and speed per task (see the module docstring); returns the rows."""
+    from hclm_jax.env import tasks
+    from hclm_jax.env.env import Env
+    from hclm_jax.training import rollout, seeds
+
+    device = runtime.device_description()
+    print(f"device: {device}")
+    print(f"{'task':<34} {'success':>8} {'mean len':>8} {'eps/s':>8} {'demos/s':>8} "
+          f"{'steps/s':>8} {'compile s':>9}")
+    rows = []
+    b = min(batch_size, episodes)
+    for name in task_names:
+        try:
+            env = Env(tasks.make(name))
+            t0 = time.perf_counter()
+            rollout.run_oracle_episodes(env, seeds.validation_seeds(b), b)
+            t_warm = time.perf_counter() - t0
+            res = rollout.run_oracle_episodes(env, seeds.test_seeds(episodes), b)
+        except Exception as e:  # noqa: BLE001  (report and go on with the next task)
+            msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+            print(f"{name:<34} failed: {msg}")
+            rows.append({"what": "oracle", "device": device, "task": name, "error": msg})
+            continue
+        n_ok = int(res.success.sum())
+        row = {"what": "oracle", "device": device, "task": name, "episodes": len(res.success),
+               "batch": b, "success_rate": res.success_rate,
+               "mean_episode_length": float(res.length.mean()),
+               "ended_invalid": int(res.ended_invalid.sum()),
+               "episodes_per_s": len(res.success) / res.wall_s, "demos_per_s": n_ok / res.wall_s,
+               "env_steps_per_s": res.env_steps / res.wall_s, "wall_s": res.wall_s,
+               "warmup_s": t_warm, "max_steps": int(env.task.max_steps)}
+        rows.append(row)
+        print(f"{name:<34} {row['success_rate']:>8.2f} {row['mean_episode_length']:>8.2f} "
+              f"{row['episodes_per_s']:>8.2f} {row['demos_per_s']:>8.2f} "
+              f"{row['env_steps_per_s']:>8.1f} {t_warm:>9.1f}")
         sys.stdout.flush()
         if out:
             with open(out, "a") as f:
@@ -132,7 +222,7 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--what", choices=["env"], default="env", help="what to benchmark")
+    p.add_argument("--what", choices=["env", "oracle"], default="env", help="what to benchmark")
     p.add_argument("--batch-sizes", default="1,16,256,1024,4096",
                    help="comma-separated batch sizes (default: 1,16,256,1024,4096)")
     p.add_argument("--blocks", type=int, default=12, help="loose 4 cm blocks in the scene (default 12)")
@@ -140,7 +230,23 @@ def main(argv=None):
     p.add_argument("--out", default=None, help="append JSON lines here")
     p.add_argument("--timestep", type=float, default=None,
                    help="physics timestep in s (default: SceneConfig's 0.005; contact solref >= 2 dt)")
+    p.add_argument("--tasks", default=None,
+                   help="--what oracle: comma-separated task names (default: all twelve)")
+    p.add_argument("--episodes", type=int, default=100, help="--what oracle: test episodes per task")
+    p.add_argument("--batch-size", type=int, default=100, help="--what oracle: episodes run at once")
     args = p.parse_args(argv)
+    if args.what == "oracle":
+        from hclm_jax.env import tasks
+
+        names = tasks.names() if args.tasks is None else [t for t in args.tasks.split(",") if t]
+        bad = [t for t in names if t not in tasks.names()]
+        if bad:
+            p.error(f"unknown task(s) {', '.join(bad)}; valid tasks: {', '.join(tasks.names())}")
+        if args.episodes < 1 or args.batch_size < 1:
+            p.error("--episodes and --batch-size must be >= 1")
+        runtime.enable_compilation_cache()
+        bench_oracle(names, args.episodes, args.batch_size, args.out)
+        return
     try:
         sizes = [int(s) for s in args.batch_sizes.split(",") if s.strip()]
     except ValueError:

@@ -3,6 +3,7 @@
     python -m experiments.train --task block-insertion --method transporter|two-stream
         [--demos N] [--steps S] [--batch-size B] [--run-dir DIR] [--data-dir DIR]
         [--preset small|default] [--clip-weights FILE] [--test-episodes N] [--resume]
+        [--time-budget MINUTES]
 
 Collects N oracle demos into DATA_DIR/TASK-N first if that dataset is missing, trains by BC
 with periodic validation on validation seeds (the best checkpoint by validation success is
@@ -18,7 +19,7 @@ import json
 import sys
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
-from experiments.cli_types import non_negative_int, positive_int
+from experiments.cli_types import non_negative_int, positive_float, positive_int
 
 BC_METHODS = ("transporter", "two-stream")
 HRL_METHODS = ("hclm",)
@@ -53,6 +54,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "clean task (trained first if missing; default), oracle = the task's scripted "
                         "oracle (an ablation, and a quick CPU run)")
     p.add_argument("--epochs", type=positive_int, default=None, help="hclm epochs (default: preset's)")
+    p.add_argument("--time-budget", type=positive_float, default=None, metavar="MINUTES",
+                   help="stop each training phase (BC updates; HCLM epochs) early after this many "
+                        "minutes, validate and checkpoint, then test as usual (default: no limit)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
@@ -71,6 +75,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def _budget_s(args) -> float | None:
+    return None if args.time_budget is None else 60.0 * args.time_budget
+
+
 def _bc_config(args):
     import dataclasses
     import math
@@ -80,7 +88,7 @@ def _bc_config(args):
     overrides = dict(n_demos=args.demos, steps=args.steps, batch_size=args.batch_size,
                      eval_episodes=args.eval_episodes, test_episodes=args.test_episodes,
                      rollout_batch_size=args.rollout_batch_size, seed=args.seed,
-                     eval_every=args.eval_every)
+                     eval_every=args.eval_every, time_budget_s=_budget_s(args))
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
     # Keep chunking valid for any --steps/--eval-every: chunks divide both.
     log_every = math.gcd(math.gcd(cfg.log_every, cfg.steps), cfg.eval_every)
@@ -101,7 +109,8 @@ def run_bc(args) -> int:
                                       progress=not args.no_progress)
     print(json.dumps({k: results[k] for k in ("task", "method", "test_success_rate",
                                               "test_mean_episode_length", "test_episodes",
-                                              "best_step", "clip_weights_used", "device",
+                                              "best_step", "steps_done", "stopped_by_time_budget",
+                                              "clip_weights_used", "device",
                                               "wall_time_s")}, indent=1))
     print(f"wrote {run_dir / 'results.json'}")
     return 0
@@ -116,7 +125,7 @@ def run_hrl(args) -> int:
     progress = not args.no_progress
     if args.options == "oracle":
         cfg = hrl_train.preset_config(args.preset, None, args.clip_weights, progress=progress,
-                                      seed=args.seed)
+                                      seed=args.seed, time_budget_s=_budget_s(args))
         cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
                                  validation_episodes=args.eval_episodes)
         results = hrl_train.run_hclm(args.task, cfg, run_dir, pick_place_policy="oracle",
@@ -126,10 +135,12 @@ def run_hrl(args) -> int:
             args.task, args.preset, run_dir=run_dir, data_dir=args.data_dir,
             clip_weights=args.clip_weights, resume=args.resume, progress=progress,
             seed=args.seed, epochs=args.epochs, test_episodes=args.test_episodes,
+            time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args),
             validation_episodes=args.eval_episodes)
     print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
                                                   "test_mean_episode_length", "test_episodes",
-                                                  "best_epoch", "clip_weights_used",
+                                                  "best_epoch", "epochs", "stopped_by_time_budget",
+                                                  "clip_weights_used",
                                                   "pick_place_option", "device", "wall_time_s")},
                      indent=1))
     print(f"wrote {run_dir / 'results.json'}")

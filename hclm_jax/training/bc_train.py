@@ -77,6 +77,9 @@ class TrainConfig:
       test_episodes: test episodes (test seeds) of the final test. Paper: 100.
       rollout_batch_size: episodes run at once in validation and test.
       seed: seed of parameter init, batch sampling and augmentation.
+      time_budget_s: wall-clock seconds of training (this process, compilation included) after
+        which the run validates, checkpoints and stops early, before ``steps``; the test still
+        runs. 0 (default) = no budget. Ours, for fixed-length GPU sessions.
     """
 
     task: str = "block-insertion"
@@ -92,6 +95,7 @@ class TrainConfig:
     test_episodes: int = 100
     rollout_batch_size: int = 50
     seed: int = 0
+    time_budget_s: float = 0.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -109,6 +113,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")
+        if not isinstance(self.time_budget_s, (int, float)) or self.time_budget_s < 0:
+            raise ValueError(f"TrainConfig.time_budget_s must be a number >= 0, got "
+                             f"{self.time_budget_s!r}")
         if self.eval_every % self.log_every:
             raise ValueError(f"eval_every ({self.eval_every}) must be a multiple of log_every "
                              f"({self.log_every})")
@@ -452,6 +459,30 @@ class TransporterAgent:
 
     __call__ = policy
 
+    @property
+    def variables(self) -> tuple:
+        """(pick variables, place variables): the ``params`` of ``params_policy(config)``."""
+        return self.pick_variables, self.place_variables
+
+
+@functools.lru_cache(maxsize=8)
+def params_policy(config: TransporterConfig) -> Callable:
+    """``policy(variables, key, state) -> (Action, valid)`` for one world, with the weights an
+    argument (``rollout.run_episodes(..., params=agent.variables)``): one compiled program per
+    network config, reused by every validation of a run instead of one compile per checkpoint."""
+    from hclm_jax.env.env import PICK_PLACE, Action
+
+    pick, place = PickNet(config), PlaceNet(config)
+
+    def policy(variables, key, state):
+        del key  # greedy
+        p0, p1, rot = greedy_actions(pick, place, variables[0], variables[1],
+                                     state.obs.rgb[None], state.obs.height[None])
+        action = Action(primitive=jnp.int32(PICK_PLACE), p0=p0[0], p1=p1[0], rot=rot[0])
+        return action, jnp.ones((), bool)
+
+    return policy
+
 
 # -- validation / test ------------------------------------------------------------------------
 
@@ -461,8 +492,9 @@ Evaluator = Callable[[TransporterAgent, np.ndarray], dict]
 def make_env_evaluator(task_name: str, batch_size: int, progress: bool = False) -> Evaluator:
     """``evaluate(agent, seeds) -> {"success_rate", "mean_length", "episodes", "env_steps_per_s"}``:
     greedy episodes of ``task_name``, ``batch_size`` at a time (``rollout.run_episodes``). The
-    env is built once and reused by every call (its step compiles once); the policy closes over
-    the agent's params, so each new agent compiles its policy once."""
+    env is built once and reused by every call (its step compiles once), and the agent's weights
+    are an argument of the compiled policy (``params_policy``), so new weights of the same
+    networks do not recompile."""
     from hclm_jax.env import tasks
     from hclm_jax.env.env import Env
     from hclm_jax.training import rollout
@@ -470,8 +502,8 @@ def make_env_evaluator(task_name: str, batch_size: int, progress: bool = False) 
     env = Env(tasks.make(task_name))
 
     def evaluate(agent: TransporterAgent, seeds) -> dict:
-        out = rollout.run_episodes(env, agent.policy, np.asarray(seeds), batch_size,
-                                   progress_bar=progress)
+        out = rollout.run_episodes(env, params_policy(agent.config), np.asarray(seeds), batch_size,
+                                   progress_bar=progress, params=agent.variables)
         return summarize_episodes(out.success, out.length,
                                   {"env_steps_per_s": out.env_steps / max(out.wall_s, 1e-9)})
 
@@ -498,6 +530,8 @@ class TrainResult:
     checkpoint_dir: Path
     wall_time: float
     resumed_from: int | None
+    steps_done: int = 0
+    stopped_by_time_budget: bool = False
 
 
 def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.PathLike,
@@ -545,6 +579,8 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
         dev_data = device_data(data)
         step = int(state.step)
         bar = metrics_lib.progress_bar(config.steps, step, f"BC {config.method}", progress)
+        t_start = time.perf_counter()
+        out_of_time = False
         while step < config.steps:
             t0 = time.perf_counter()
             state, m = chunk(state, dev_data, jax.random.fold_in(k_train, step))
@@ -556,7 +592,9 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
             record["train/steps_per_s"] = config.log_every / dt
             record["train/samples_per_s"] = config.log_every * config.batch_size / dt
             bar.set_postfix(loss_pick=f"{m['loss_pick']:.3f}", loss_place=f"{m['loss_place']:.3f}")
-            if step % config.eval_every == 0 or step >= config.steps:
+            out_of_time = (config.time_budget_s > 0
+                           and time.perf_counter() - t_start > config.time_budget_s)
+            if step % config.eval_every == 0 or step >= config.steps or out_of_time:
                 if evaluate_fn is not None and config.eval_episodes > 0:
                     t1 = time.perf_counter()
                     ev = evaluate_fn(TransporterAgent.from_state(config.network, state), val_seeds)
@@ -564,9 +602,12 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                     record["eval/wall_s"] = time.perf_counter() - t1
                 ckpt.save(step, state, {k: v for k, v in record.items() if k.startswith("eval/")})
             writer.write(step, record)
+            if out_of_time:
+                break
         bar.close()
         return TrainResult(state=state, best_step=ckpt.best_step(), checkpoint_dir=ckpt.root,
-                           wall_time=writer.wall_time(), resumed_from=resumed_from)
+                           wall_time=writer.wall_time(), resumed_from=resumed_from,
+                           steps_done=step, stopped_by_time_budget=out_of_time)
 
     return train
 
@@ -657,13 +698,14 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     test_out = evaluate(agent, test) if len(test) else summarize_episodes([], [])
     test_wall = time.perf_counter() - t1
     metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir)).write(
-        config.steps, {**metrics_lib.flatten("test", test_out), "test/wall_s": test_wall})
+        result.steps_done, {**metrics_lib.flatten("test", test_out), "test/wall_s": test_wall})
     ts = config.network.two_stream
     results = {
         "task": config.task, "method": config.method,
         "test_success_rate": test_out["success_rate"], "test_mean_episode_length": test_out["mean_length"],
         "test_episodes": test_out["episodes"], "test_seeds": [int(s) for s in test],
-        "best_step": best_step, "steps": config.steps, "batch_size": config.batch_size,
+        "best_step": best_step, "steps": config.steps, "steps_done": result.steps_done,
+        "stopped_by_time_budget": result.stopped_by_time_budget, "batch_size": config.batch_size,
         "n_demos": config.n_demos, "n_transitions": int(len(data["p0"])),
         "dataset": str(dataset_path),
         "clip_weights_used": bool(config.method == "two-stream" and ts.use_clip),

@@ -117,6 +117,10 @@ class HCLMConfig:
       seed: seed of DLAN's init, exploration and replay sampling (episode seeds come from
         ``seeds.train_seeds`` and do not depend on it).
       progress: tqdm bars on stderr.
+      time_budget_s: wall-clock seconds of this session (compilation included) after which no
+        further training epoch starts; the epoch in progress is validated and checkpointed, then
+        the best checkpoint is tested as usual. 0 (default) = train all ``epochs``. Ours, for
+        fixed-length GPU sessions; ``results.json`` says whether it cut the run short.
     """
 
     train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
@@ -125,6 +129,7 @@ class HCLMConfig:
     pick_place_checkpoint: str | None = None
     seed: int = 0
     progress: bool = True
+    time_budget_s: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.train, HRLTrainConfig):
@@ -133,6 +138,9 @@ class HCLMConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"HCLMConfig.{name} must be a positive int, got {v!r}")
+        if not isinstance(self.time_budget_s, (int, float)) or self.time_budget_s < 0:
+            raise ValueError(f"HCLMConfig.time_budget_s must be a number >= 0, got "
+                             f"{self.time_budget_s!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"HCLMConfig.seed must be an int >= 0, got {self.seed!r}")
         h, w = workspace.IMAGE_SHAPE
@@ -160,6 +168,7 @@ class HCLMConfig:
             d["train"]["hrl"].pop(k)
         d.pop("pick_place_checkpoint")
         d.pop("progress")
+        d.pop("time_budget_s")
         return d
 
 
@@ -644,6 +653,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     ep = {}  # per-world counters of the running episodes
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
                                    epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
+    stopped_by_time_budget = False
     while epoch < hc.epochs:
         if epoch_callback is not None:  # a host copy: the device state is donated to updates
             epoch_callback(epoch, jax.device_get(train_state))
@@ -743,6 +753,9 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                                    updates), {k: v for k, v in record.items() if k.startswith("eval/")})
         writer.write(epoch, record)
         bar.set_postfix(val_success=f"{ev['success_rate']:.2f}")
+        if config.time_budget_s > 0 and time.perf_counter() - t_start > config.time_budget_s:
+            stopped_by_time_budget = epoch < hc.epochs
+            break
     bar.close()
     # -- test the best checkpoint
     best = mgr.best_step()
@@ -765,7 +778,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                         "rule": "seeds.train_seeds(count): even seeds 0, 2, ..."},
         "best_epoch": int(best), "best_validation_success_rate":
             meta.get("metrics", {}).get(BEST_METRIC),
-        "epochs": int(epoch), "env_steps": int(env_steps) * b, "updates": int(updates),
+        "epochs": int(epoch), "stopped_by_time_budget": stopped_by_time_budget,
+        "env_steps": int(env_steps) * b, "updates": int(updates),
         "resumed_from_epoch": resumed_from,
         "clip_weights_used": bool(ts_cfg.use_clip),
         "clip_weights": ts_cfg.clip_weights if ts_cfg.use_clip else None,
@@ -798,7 +812,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
                  data_dir: str | os.PathLike = "data/demos", clip_weights: str | None = None,
                  resume: bool = False, progress: bool = True,
                  pick_place_checkpoint: str | None = None,
-                 bc_run_dir: str | os.PathLike | None = None, **overrides) -> dict:
+                 bc_run_dir: str | os.PathLike | None = None,
+                 bc_time_budget_s: float | None = None, **overrides) -> dict:
     """Demos (if missing) -> two-stream BC of the clean task (if missing) -> HCLM -> test.
 
     Args:
@@ -811,7 +826,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
       pick_place_checkpoint: an existing BC run to use; default ``bc_run_dir``, trained first
         when it has no ``results.json``.
       bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
-      overrides: ``num_envs``, ``seed`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
+      bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
+      overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
         ``validation_episodes``, ``test_episodes`` (HRLConfig); None values are ignored.
     """
     from hclm_jax.training import bc_train
@@ -820,12 +836,13 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
     if pick_place_checkpoint is None:
         bc_dir = Path(bc_run_dir or f"runs/{clean}-two-stream")
         if not (bc_dir / RESULTS_FILE).exists():
-            bc_cfg = bc_train.preset_config(preset, clean, "two-stream", clip_weights)
+            bc_cfg = bc_train.preset_config(preset, clean, "two-stream", clip_weights,
+                                            time_budget_s=bc_time_budget_s)
             dataset = bc_train.default_dataset_path(data_dir, clean, bc_cfg.n_demos)
             bc_train.run_experiment(bc_cfg, bc_dir, dataset,
                                     resume=(bc_dir / "checkpoints").exists(), progress=progress)
         pick_place_checkpoint = str(bc_dir)
-    top = {k: overrides.pop(k) for k in ("num_envs", "seed") if k in overrides}
+    top = {k: overrides.pop(k) for k in ("num_envs", "seed", "time_budget_s") if k in overrides}
     hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
                                             "test_episodes") if k in overrides}
     if overrides:
