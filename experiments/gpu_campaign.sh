@@ -3,7 +3,8 @@
 #   A. simulator benchmark alone on the GPU  (python -m experiments.bench --what env)
 #   B. per task (block-insertion, place-red-in-green): 100 oracle demos, then BC of the
 #      Transporter and of the two-stream Transporter side by side, then HCLM on the cluttered
-#      task with that two-stream option (python -m experiments.train ...)
+#      task with that two-stream option (python -m experiments.train ...), and beside it the
+#      Pick&Place-only baseline: that option alone on the cluttered task (experiments.evaluate)
 #   C. oracle benchmark of all twelve tasks, 100 test episodes each (--what oracle)
 # B and C share the GPU after A. Training phases get --time-budget so that every run still
 # validates, tests and writes results.json before DEADLINE_S.
@@ -58,9 +59,14 @@ chain() {
       --method "$m" --time-budget "$bc_min" --no-progress &
   done
   wait  # both BC runs (HCLM needs the two-stream one)
+  # Pick&Place-only baseline (paper Table II): the clean task's BC option on the cluttered task.
+  job "pponly_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
+    --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
+    --out "pponly_cluttered-$task.json" &
   local h_min; h_min=$(python3 -c "print(max($(left) - 330, 60) / 60)")  # 330 s: val + test
   job "hclm_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.train \
     --task "cluttered-$task" --time-budget "$h_min" --eval-episodes 32 --no-progress
+  wait
 }
 chain block-insertion &
 chain place-red-in-green &

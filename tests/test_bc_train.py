@@ -221,6 +221,46 @@ def test_resume_equals_uninterrupted_run_and_keeps_best(dataset, tmp_path):
     assert records[1]["wall_time"] >= records[0]["wall_time"]  # resumed writer continues the clock
 
 
+def test_time_budget_stops_after_the_chunk_with_a_checkpoint(dataset, tmp_path):
+    data = _corner(bc_train.transitions_from_dataset(dataset, n_demos=2))
+    evals = []
+
+    def fake_eval(agent, seeds):
+        evals.append(len(seeds))
+        return {"success_rate": 0.5, "mean_length": 1.0, "episodes": len(seeds)}
+
+    with pytest.raises(ValueError, match="time_budget_s"):
+        _config(time_budget_s=-1.0)
+    out = bc_train.make_train(_config(time_budget_s=1e-6), data, tmp_path / "r", fake_eval,
+                              init_fn=numpy_init, progress=False)(jax.random.key(0))
+    # One chunk of 25 of the 50 updates, then validation and a checkpoint, then stop.
+    assert out.stopped_by_time_budget and out.steps_done == 25 and int(out.state.step) == 25
+    assert evals == [2] and checkpoints.CheckpointManager(out.checkpoint_dir).steps() == [25]
+    # The run can be resumed to its full length without a budget.
+    full = bc_train.make_train(_config(), data, tmp_path / "r", fake_eval, resume=True,
+                               progress=False)(jax.random.key(0))
+    assert full.steps_done == 50 and not full.stopped_by_time_budget
+
+
+def test_params_policy_matches_the_agent():
+    """The evaluator's policy (weights as an argument, one compile per network config) acts
+    like the agent's own."""
+    net = dataclasses.replace(NET, place_rotations=36)
+    nets = bc_train.make_networks(net, 1e-4)
+    state = bc_train.init_train_state(nets, jax.random.key(1), init_fn=numpy_init)
+    agent = bc_train.TransporterAgent.from_state(net, state)
+    assert bc_train.params_policy(net) is bc_train.params_policy(dataclasses.replace(net))
+    rng = np.random.default_rng(4)
+    obs = types.SimpleNamespace(rgb=jnp.asarray(rng.integers(0, 256, (TINY, TINY, 3)), jnp.uint8),
+                                height=jnp.asarray(rng.uniform(0, 0.1, (TINY, TINY)), jnp.float32))
+    st = types.SimpleNamespace(obs=obs)
+    want, _ = agent.policy(jax.random.key(0), st)
+    got, valid = bc_train.params_policy(net)(agent.variables, jax.random.key(0), st)
+    assert bool(valid)
+    for f in ("primitive", "p0", "p1", "rot"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, f)), np.asarray(getattr(want, f)))
+
+
 @pytest.mark.slow
 def test_cli_smoke_collect_train_test(tmp_path):
     """experiments.train --preset small on block-insertion: 2 demos, 20 updates of width-4

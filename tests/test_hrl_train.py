@@ -7,6 +7,7 @@ The end-to-end run uses a test-defined two-block task (``TinyPlaceTask``: progre
 that the MJX compile stays small; ``HCLM_TEST_TASK=cluttered-block-insertion`` runs the same tests
 on the real cluttered task (slower compile).
 """
+import dataclasses
 import json
 import os
 
@@ -153,6 +154,7 @@ def test_small_preset_end_to_end(first_run):
     assert on_disk["pick_place_option"].startswith("oracle")
     assert on_disk["clip_weights_used"] is False and on_disk["best_epoch"] == 1
     assert on_disk["epochs"] == 1 and on_disk["resumed_from_epoch"] is None
+    assert on_disk["stopped_by_time_budget"] is False
     assert on_disk["config"]["num_envs"] == 2
     recs = metrics.read_metrics(run_dir)
     train = [r for r in recs if "train/episodes" in r]
@@ -173,7 +175,10 @@ def test_resume_continues_from_checkpoint(first_run):
     saved, _, meta = hrl_train.load_train_state(run_dir, "latest")
     assert meta["step"] == 1
     seen = []
-    res = hrl_train.run_hclm(_task(), hrl_train.with_hrl(cfg, epochs=2), run_dir,
+    # A 3-epoch run with a time budget already spent after its first epoch: it stops after
+    # epoch 2 (the budget is not part of what a resume must agree with).
+    budgeted = dataclasses.replace(hrl_train.with_hrl(cfg, epochs=3), time_budget_s=1e-6)
+    res = hrl_train.run_hclm(_task(), budgeted, run_dir,
                              pick_place_policy="oracle", resume=True,
                              epoch_callback=lambda e, s: seen.append((e, s)))
     assert [e for e, _ in seen] == [1]  # the epoch counter continues
@@ -181,6 +186,7 @@ def test_resume_continues_from_checkpoint(first_run):
     jax.tree_util.tree_map(np.testing.assert_array_equal, seen[0][1].opt_state, saved.opt_state)
     assert int(seen[0][1].step) == int(saved.step)
     assert res["resumed_from_epoch"] == 1 and res["epochs"] == 2
+    assert res["stopped_by_time_budget"] is True
     epochs = [r["epoch"] for r in metrics.read_metrics(run_dir) if "train/episodes" in r]
     assert epochs == [1, 2]
     mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", None)

@@ -309,19 +309,22 @@ def _make_ids(m, templates, names, park, config) -> SceneIds:
     )
 
 
-def resize_boxes(model: mjx.Model, geom_ids, half_sizes, positions=None, masses=None) -> mjx.Model:
+def resize_boxes(model, geom_ids, half_sizes, positions=None, masses=None, geom_bodyid=None):
     """Per-episode box sizes as model fields (vmap the result with ``in_axes`` over envs).
 
     Updates ``geom_size``, ``geom_rbound`` (MJX's broad phase reads it), ``geom_aabb`` and
     optionally ``geom_pos`` (unions of boxes, e.g. container walls) and the owning bodies' mass.
 
     Args:
-      model: the scene's MJX model (possibly already batched).
+      model: the scene's MJX model (possibly already batched), or any pytree with those fields
+        and ``replace``, e.g. ``env.ModelFields`` (then pass ``geom_bodyid``).
       geom_ids: [K] static geom ids.
       half_sizes: [K, 3] half extents.
       positions: [K, 3] geom positions in their body frame, or None to keep them.
       masses: [K] new masses of the geoms' bodies (a box of a uniform density has
         mass = density * 8 * prod(half_sizes)), or None to keep them.
+      geom_bodyid: [G] static body of each geom (default ``model.geom_bodyid``; e.g.
+        ``scene.mj_model.geom_bodyid`` for ``ModelFields``), read only if ``masses`` is given.
     Returns:
       The model with those fields replaced.
     """
@@ -336,7 +339,8 @@ def resize_boxes(model: mjx.Model, geom_ids, half_sizes, positions=None, masses=
     if positions is not None:
         updates["geom_pos"] = model.geom_pos.at[..., geom_ids, :].set(jnp.asarray(positions, jnp.float32))
     if masses is not None:
-        bodies = np.asarray(model.geom_bodyid)[geom_ids]
+        bodyid = model.geom_bodyid if geom_bodyid is None else geom_bodyid
+        bodies = np.asarray(bodyid)[geom_ids]
         m = jnp.asarray(masses, jnp.float32)
         inertia = m[..., None] / 3.0 * (jnp.sum(half_sizes**2, -1, keepdims=True) - half_sizes**2)
         updates["body_mass"] = model.body_mass.at[..., bodies].set(m)

@@ -24,6 +24,7 @@ import numpy as np
 
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
+from hclm_jax.env import scene as scene_lib
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
 
@@ -110,17 +111,9 @@ class AlignBoxCorner(Task):
     def resize(self, scene, fields, size):
         """``fields`` with the box's geom of sides ``size`` [3] (m): size, rbound, aabb, mass, inertia."""
         g = int(scene.ids.object_geoms[self.box][0])
-        b = int(scene.ids.body[self.box])
-        half = 0.5 * size
         mass = self.config.density * jnp.prod(size)
-        inertia = mass / 3.0 * (jnp.sum(half**2) - half**2)
-        return fields.replace(
-            geom_size=fields.geom_size.at[g].set(half),
-            geom_rbound=fields.geom_rbound.at[g].set(jnp.linalg.norm(half)),
-            geom_aabb=fields.geom_aabb.at[g].set(jnp.concatenate([jnp.zeros(3), half])),
-            body_mass=fields.body_mass.at[b].set(mass),
-            body_inertia=fields.body_inertia.at[b].set(inertia),
-        )
+        return scene_lib.resize_boxes(fields, [g], (0.5 * size)[None], masses=mass[None],
+                                      geom_bodyid=scene.mj_model.geom_bodyid)
 
     def init(self, key, scene, fields):
         cfg = self.config

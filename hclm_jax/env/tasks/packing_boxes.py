@@ -40,6 +40,7 @@ import numpy as np
 
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
+from hclm_jax.env import scene as scene_lib
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
 from hclm_jax.env.tasks.stack_block_pyramid import RAVENS_COLORS
@@ -307,22 +308,8 @@ class PackingBoxes(Task):
 def _resize(scene, fields, geom_ids, half_sizes, positions=None, masses=None):
     """``scene.resize_boxes`` on ``ModelFields``: sizes, bounding radius and box, positions and
     masses (with a uniform-box inertia) of the given geoms."""
-    geom_ids = np.asarray(geom_ids, np.int32)
-    half = jnp.asarray(half_sizes, jnp.float32)
-    upd = {
-        "geom_size": fields.geom_size.at[geom_ids].set(half),
-        "geom_rbound": fields.geom_rbound.at[geom_ids].set(jnp.linalg.norm(half, axis=-1)),
-        "geom_aabb": fields.geom_aabb.at[geom_ids].set(jnp.concatenate([jnp.zeros_like(half), half], -1)),
-    }
-    if positions is not None:
-        upd["geom_pos"] = fields.geom_pos.at[geom_ids].set(jnp.asarray(positions, jnp.float32))
-    if masses is not None:
-        bodies = np.asarray(scene.mj_model.geom_bodyid)[geom_ids]
-        m = jnp.asarray(masses, jnp.float32)
-        inertia = m[:, None] / 3.0 * (jnp.sum(half**2, -1, keepdims=True) - half**2)
-        upd["body_mass"] = fields.body_mass.at[bodies].set(m)
-        upd["body_inertia"] = fields.body_inertia.at[bodies].set(inertia)
-    return fields.replace(**upd)
+    return scene_lib.resize_boxes(fields, geom_ids, half_sizes, positions, masses,
+                                  geom_bodyid=scene.mj_model.geom_bodyid)
 
 
 def make_task(config: PackingBoxesConfig, cluttered: bool) -> Task:

@@ -1,0 +1,218 @@
+"""Our measured numbers beside the paper's PyBullet numbers, as Markdown.
+
+    python -m experiments.report [--runs DIR ...] [--bench FILE ...] [--out FILE]
+
+Reads every ``results.json`` of ``python -m experiments.train`` and every JSON written by
+``python -m experiments.evaluate`` under the ``--runs`` directories (default ``runs``), and the
+JSON lines of ``python -m experiments.bench --out`` given with ``--bench``, and prints (or writes
+to ``--out``) four tables:
+
+- HCLM and baselines on the cluttered tasks (paper Table II: success %, mean episode length);
+  ours: ``hclm`` runs, and Pick&Place-only = a clean task's BC option evaluated on its
+  cluttered task;
+- pick&place options by BC on the clean tasks (Transporter paper, 100 demos);
+- oracle success per task (Ravens' oracles);
+- simulator throughput (``--what env`` rows).
+
+Only measured numbers appear in our columns; a dash where nothing was measured. Exit code 1 if
+nothing was found.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+# Paper (HCLM, Table II): (success %, mean episode length) per method and cluttered task.
+PAPER_TABLE_II = {
+    "pp-only": {"cluttered-block-insertion": (54, 4.73), "cluttered-place-red-in-green": (42, 8.16),
+                "cluttered-align-box-corner": (64, 4.49), "cluttered-stack-block-pyramid": (19, 18.02),
+                "cluttered-block-stacking": (31, 16.07), "cluttered-packing-boxes": (43, 19.37)},
+    "pp-random-push": {"cluttered-block-insertion": (36, 5.42),
+                       "cluttered-place-red-in-green": (42, 9.54),
+                       "cluttered-align-box-corner": (51, 6.24),
+                       "cluttered-stack-block-pyramid": (21, 18.80),
+                       "cluttered-block-stacking": (26, 18.44), "cluttered-packing-boxes": (35, 23.26)},
+    "romannet": {"cluttered-block-insertion": (5, 6.70), "cluttered-place-red-in-green": (71, 7.29),
+                 "cluttered-align-box-corner": (0, 7.26), "cluttered-stack-block-pyramid": (0, 18.69),
+                 "cluttered-block-stacking": (0, 17.75), "cluttered-packing-boxes": (9, 28.46)},
+    "romannet-demo": {"cluttered-block-insertion": (56, 3.39),
+                      "cluttered-place-red-in-green": (90, 5.12),
+                      "cluttered-align-box-corner": (89, 4.08),
+                      "cluttered-stack-block-pyramid": (24, 17.50),
+                      "cluttered-block-stacking": (31, 17.19), "cluttered-packing-boxes": (63, 12.34)},
+    "hclm": {"cluttered-block-insertion": (97, 3.28), "cluttered-place-red-in-green": (97, 3.13),
+             "cluttered-align-box-corner": (95, 4.52), "cluttered-stack-block-pyramid": (87, 10.95),
+             "cluttered-block-stacking": (91, 8.80), "cluttered-packing-boxes": (77, 16.31)},
+}
+# Transporter Networks (Zeng et al. 2020), 100 demos: test success % (as issue 4 quotes them).
+TRANSPORTER_100_DEMOS = {"block-insertion": 100, "place-red-in-green": 100}
+# Ravens' scripted oracles (what issue 3 asks ours to match): success %.
+RAVENS_ORACLE = {"block-insertion": 100, "place-red-in-green": 100, "align-box-corner": 100,
+                 "packing-boxes": 100, "stack-block-pyramid": 90}
+METHOD_NAMES = {"pp-only": "Pick&Place-only", "pp-random-push": "Pick&Place+Random push",
+                "romannet": "RoManNet", "romannet-demo": "RoManNet-demo", "hclm": "HCLM"}
+CLUTTERED = "cluttered-"
+
+
+def _load_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def collect_runs(roots) -> list[dict]:
+    """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
+    "episodes", "device", "wall_s", "path", "option"} of every results/evaluate JSON found."""
+    out = []
+    for root in roots:
+        for path in sorted(Path(root).rglob("*.json")):
+            d = _load_json(path)
+            if not isinstance(d, dict) or "task" not in d:
+                continue
+            if "test_success_rate" in d:  # results.json of experiments.train
+                out.append({"kind": "train", "method": d.get("method"), "task": d["task"],
+                            "success": d["test_success_rate"],
+                            "length": d.get("test_mean_episode_length"),
+                            "episodes": d.get("test_episodes"), "device": d.get("device"),
+                            "wall_s": d.get("wall_time_s"), "path": str(path),
+                            "option": d.get("pick_place_option"),
+                            "stopped_by_time_budget": d.get("stopped_by_time_budget"),
+                            "clip": d.get("clip_weights_used")})
+            elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
+                method = d.get("method")
+                if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
+                    method = "pp-only" if method == "two-stream" else f"pp-only ({method})"
+                out.append({"kind": "evaluate", "method": method, "task": d["task"],
+                            "success": d["success_rate"], "length": d.get("mean_length"),
+                            "episodes": d.get("episodes"), "device": d.get("device"),
+                            "wall_s": d.get("wall_time_s"), "path": str(path)})
+    return out
+
+
+def read_bench(paths) -> list[dict]:
+    rows = []
+    for p in paths:
+        for line in Path(p).read_text().splitlines():
+            line = line.strip()
+            if line:
+                try:
+                    rows.append(json.loads(line))
+                except ValueError:
+                    raise SystemExit(f"error: {p} is not a JSON-lines file (bad line {line[:60]!r})")
+    return rows
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}"
+
+
+def _num(x, fmt="{:.2f}") -> str:
+    return "-" if x is None else fmt.format(x)
+
+
+def table_cluttered(runs) -> list[str]:
+    lines = ["## HCLM and baselines on ClutteredRavens (paper Table II)", "",
+             "Success % / mean episode length; paper = PyBullet (HCLM paper), ours = MuJoCo-MJX "
+             "(episodes, device in the last column).", "",
+             "| task | method | paper | ours | ours: episodes, device, run |",
+             "| --- | --- | --- | --- | --- |"]
+    for task in PAPER_TABLE_II["hclm"]:
+        for method, name in METHOD_NAMES.items():
+            paper = PAPER_TABLE_II[method][task]
+            mine = [r for r in runs if r["task"] == task and r["method"] == method]
+            if not mine:
+                lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | - | |")
+            for r in mine:
+                note = f"{r['episodes']}, {r['device']}, `{r['path']}`"
+                if r.get("stopped_by_time_budget"):
+                    note += " (training cut by its time budget)"
+                lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | "
+                             f"{_pct(r['success'])} / {_num(r['length'])} | {note} |")
+    return lines
+
+
+def table_bc(runs) -> list[str]:
+    lines = ["## Pick&place options by BC, clean tasks (Transporter paper, 100 demos)", "",
+             "| task | method | Transporter paper % | ours % | ours: episodes, device, run |",
+             "| --- | --- | --- | --- | --- |"]
+    for r in runs:
+        if r["kind"] != "train" or r["method"] not in ("transporter", "two-stream"):
+            continue
+        paper = TRANSPORTER_100_DEMOS.get(r["task"])
+        note = f"{r['episodes']}, {r['device']}, `{r['path']}`"
+        if r.get("stopped_by_time_budget"):
+            note += " (training cut by its time budget)"
+        lines.append(f"| {r['task']} | {r['method']} | {_num(paper, '{:g}')} | "
+                     f"{_pct(r['success'])} | {note} |")
+    return lines
+
+
+def table_oracle(bench) -> list[str]:
+    lines = ["## Oracles", "",
+             "| task | Ravens oracle % | ours % | mean length | episodes | demos/s | device |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in bench:
+        if r.get("what") != "oracle" or "error" in r:
+            continue
+        lines.append(f"| {r['task']} | {_num(RAVENS_ORACLE.get(r['task']), '{:g}')} | "
+                     f"{_pct(r['success_rate'])} | {_num(r['mean_episode_length'])} | "
+                     f"{r['episodes']} | {_num(r['demos_per_s'], '{:.1f}')} | {r['device']} |")
+    return lines
+
+
+def table_env(bench) -> list[str]:
+    lines = ["## Simulator throughput (`experiments.bench --what env`)", "",
+             "| device | blocks | batch | primitives/s | heightmaps/s | physics steps/primitive "
+             "| compile s | peak MB |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in bench:
+        if r.get("what") != "env" or "error" in r:
+            continue
+        comp = r.get("compile_s", (r.get("compile_reset_s") or 0) + (r.get("compile_step_s") or 0))
+        lines.append(f"| {r['device']} | {r['blocks']} | {r['batch']} | "
+                     f"{r['primitives_per_s']:.1f} | {r['heightmaps_per_s']:.0f} | "
+                     f"{r['physics_steps_per_primitive']:.0f} | {comp:.0f} | "
+                     f"{r['peak_memory_mb']:.0f} |")
+    return lines
+
+
+def render(runs, bench) -> str:
+    parts = [["# hclm-jax: measured results beside the paper's", ""]]
+    parts.append(table_cluttered(runs))
+    parts.append(table_bc(runs))
+    if any(r.get("what") == "oracle" for r in bench):
+        parts.append(table_oracle(bench))
+    if any(r.get("what") == "env" for r in bench):
+        parts.append(table_env(bench))
+    return "\n\n".join("\n".join(p) for p in parts) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.report", description=__doc__.split("\n")[0])
+    p.add_argument("--runs", nargs="*", default=["runs"], help="run directories to search")
+    p.add_argument("--bench", nargs="*", default=[], help="JSON-lines files of experiments.bench")
+    p.add_argument("--out", default=None, help="write the Markdown here instead of printing it")
+    args = p.parse_args(argv)
+    for f in args.bench:
+        if not Path(f).is_file():
+            p.error(f"--bench file {f} does not exist")
+    runs = collect_runs([r for r in args.runs if Path(r).is_dir()])
+    bench = read_bench(args.bench)
+    if not runs and not bench:
+        print(f"error: no results.json, evaluate JSON or bench rows found under {args.runs} "
+              f"{args.bench}; run python -m experiments.train / evaluate / bench first",
+              file=sys.stderr)
+        return 1
+    text = render(runs, bench)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

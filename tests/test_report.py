@@ -1,0 +1,64 @@
+"""experiments.report: our measured numbers beside the paper's (no JAX)."""
+import json
+
+import pytest
+
+from experiments import report
+
+
+def _write(path, obj):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+
+
+def test_report_tables_from_runs_and_bench(tmp_path):
+    runs = tmp_path / "runs"
+    _write(runs / "cluttered-block-insertion-hclm" / "results.json",
+           {"task": "cluttered-block-insertion", "method": "hclm", "test_success_rate": 0.61,
+            "test_mean_episode_length": 4.25, "test_episodes": 100, "device": "gpu: H100",
+            "wall_time_s": 600.0, "stopped_by_time_budget": True})
+    _write(runs / "block-insertion-two-stream" / "results.json",
+           {"task": "block-insertion", "method": "two-stream", "test_success_rate": 0.93,
+            "test_mean_episode_length": 1.1, "test_episodes": 100, "device": "gpu: H100"})
+    _write(runs / "pponly.json",
+           {"task": "cluttered-block-insertion", "trained_on": "block-insertion",
+            "method": "two-stream", "success_rate": 0.4, "mean_length": 5.5, "episodes": 100,
+            "device": "gpu: H100"})
+    _write(runs / "unrelated.json", {"hello": 1})
+    bench = tmp_path / "bench.jsonl"
+    bench.write_text(json.dumps({"what": "oracle", "task": "block-insertion", "success_rate": 1.0,
+                                 "mean_episode_length": 1.0, "episodes": 100, "demos_per_s": 12.5,
+                                 "device": "gpu: H100"}) + "\n"
+                     + json.dumps({"what": "env", "device": "gpu: H100", "batch": 4096,
+                                   "blocks": 12, "primitives_per_s": 1234.5,
+                                   "heightmaps_per_s": 20000.0,
+                                   "physics_steps_per_primitive": 276.0, "compile_s": 80.0,
+                                   "peak_memory_mb": 9000.0}) + "\n"
+                     + json.dumps({"what": "env", "batch": 8192, "error": "OOM"}) + "\n")
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--bench", str(bench), "--out", str(out)]) == 0
+    text = out.read_text()
+    lines = text.splitlines()
+    # Paper and ours side by side in one row; the time-budget cut is said.
+    hclm = [l for l in lines if l.startswith("| cluttered-block-insertion | HCLM |")]
+    assert len(hclm) == 1 and "97 / 3.28" in hclm[0] and "61 / 4.25" in hclm[0]
+    assert "time budget" in hclm[0]
+    pp = [l for l in lines if l.startswith("| cluttered-block-insertion | Pick&Place-only |")]
+    assert len(pp) == 1 and "54 / 4.73" in pp[0] and "40 / 5.50" in pp[0]
+    # Nothing measured: a dash, never a number of ours.
+    rn = [l for l in lines if l.startswith("| cluttered-packing-boxes | RoManNet |")]
+    assert rn == ["| cluttered-packing-boxes | RoManNet | 9 / 28.46 | - | |"]
+    bc = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
+    assert len(bc) == 1 and "| 100 | 93 |" in bc[0]
+    assert any(l.startswith("| block-insertion | 100 | 100 | 1.00 | 100 | 12.5 |") for l in lines)
+    assert any("| 4096 | 1234.5 | 20000 | 276 | 80 | 9000 |" in l for l in lines)
+    assert "8192" not in text  # failed rows are left out
+
+
+def test_report_errors(tmp_path, capsys):
+    assert report.main(["--runs", str(tmp_path)]) == 1
+    assert "no results.json" in capsys.readouterr().err
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    with pytest.raises(SystemExit, match="not a JSON-lines file"):
+        report.main(["--bench", str(bad)])
