@@ -4,7 +4,7 @@
 #   B. per task (block-insertion, place-red-in-green): 100 oracle demos, then BC of the
 #      Transporter and of the two-stream Transporter side by side, then HCLM on the cluttered
 #      task with that two-stream option (python -m experiments.train ...), and beside it the
-#      Pick&Place-only baseline: that option alone on the cluttered task (experiments.evaluate)
+#      Pick&Place-only and Pick&Place+Random push baselines (experiments.evaluate)
 #   C. oracle benchmark of all twelve tasks, 100 test episodes each (--what oracle)
 # B and C share the GPU after A. Training phases get --time-budget so that every run still
 # validates, tests and writes results.json before DEADLINE_S.
@@ -63,6 +63,9 @@ chain() {
   job "pponly_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
     --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
     --out "pponly_cluttered-$task.json" &
+  job "pprandompush_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
+    --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
+    --policy pp-random-push --out "pprandompush_cluttered-$task.json" &
   local h_min; h_min=$(python3 -c "print(max($(left) - 330, 60) / 60)")  # 330 s: val + test
   job "hclm_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.train \
     --task "cluttered-$task" --time-budget "$h_min" --eval-episodes 32 --no-progress

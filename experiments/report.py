@@ -84,7 +84,8 @@ def collect_runs(roots) -> list[dict]:
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
-                    method = "pp-only" if method == "two-stream" else f"pp-only ({method})"
+                    base = "pp-random-push" if d.get("policy") == "pp-random-push" else "pp-only"
+                    method = base if method == "two-stream" else f"{base} ({method})"
                 out.append({"kind": "evaluate", "method": method, "task": d["task"],
                             "success": d["success_rate"], "length": d.get("mean_length"),
                             "episodes": d.get("episodes"), "device": d.get("device"),

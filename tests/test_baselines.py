@@ -1,0 +1,47 @@
+"""Evaluation-only baselines (paper Table II): random pushes and the alternating high level."""
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hclm_jax import workspace
+from hclm_jax.env.env import PICK_PLACE, PUSH, Action
+from hclm_jax.training import baselines
+
+
+def _state(steps, height):
+    return types.SimpleNamespace(steps=jnp.int32(steps), obs=types.SimpleNamespace(height=height))
+
+
+def test_random_push_starts_on_objects():
+    height = jnp.zeros((32, 16)).at[10:12, 3:5].set(0.04)
+    for i in range(20):
+        a = baselines.random_push(jax.random.key(i), height)
+        r, c = np.asarray(a.p0)
+        assert int(a.primitive) == PUSH and 10 <= r < 12 and 3 <= c < 5
+        assert 0 <= int(a.rot) < workspace.PUSH_ROTATIONS
+    # No object: any pixel of the image.
+    a = baselines.random_push(jax.random.key(0), jnp.zeros((32, 16)))
+    assert 0 <= int(a.p0[0]) < 32 and 0 <= int(a.p0[1]) < 16
+
+
+def test_alternating_policy_picks_on_even_steps_and_pushes_otherwise():
+    height = jnp.zeros((32, 16)).at[20, 7].set(0.05)
+    pp_action = Action(primitive=jnp.int32(PICK_PLACE), p0=jnp.array([1, 2]), p1=jnp.array([3, 4]),
+                       rot=jnp.int32(17))
+
+    def option(valid):
+        return lambda params, key, state: (pp_action, jnp.asarray(valid))
+
+    pol = baselines.alternating_policy(option(True))
+    a0, v0 = pol(None, jax.random.key(0), _state(0, height))
+    assert bool(v0) and int(a0.primitive) == PICK_PLACE and int(a0.rot) == 17
+    np.testing.assert_array_equal(a0.p1, [3, 4])
+    a1, v1 = pol(None, jax.random.key(0), _state(1, height))
+    assert bool(v1) and int(a1.primitive) == PUSH
+    np.testing.assert_array_equal(a1.p0, [20, 7])  # the only object pixel
+    # The option refuses (no visible target): a random push instead.
+    a2, _ = baselines.alternating_policy(option(False))(None, jax.random.key(0),
+                                                         _state(2, height))
+    assert int(a2.primitive) == PUSH
