@@ -49,13 +49,16 @@ job bench_env $(( $(left) < 330 ? $(left) : 330 )) python3 -m experiments.bench 
 # B. demos -> BC (both methods) -> HCLM, one chain per task.
 chain() {
   local task=$1
-  job "demos_$task" $(( $(left) - 600 )) python3 -m experiments.collect_demos --task "$task" \
+  job "demos_$task" $(( $(left) - 300 )) python3 -m experiments.collect_demos --task "$task" \
     --episodes 100 --batch-size 50 --out "data/demos/$task-100" || return
-  local bc_budget_s=$(( ($(left) - 120) / 3 ))  # ~1/3 of what is left for BC, the rest HCLM
+  # With time for HCLM (>= 900 s left): ~1/3 of it for BC, the rest HCLM; else BC only.
+  local with_hclm=1 bc_budget_s=$(( ($(left) - 120) / 3 ))
   [ $bc_budget_s -gt 420 ] && bc_budget_s=420
+  if [ "$(left)" -lt 900 ]; then with_hclm=0; bc_budget_s=$(( $(left) - 300 )); fi
   local bc_min; bc_min=$(python3 -c "print(max($bc_budget_s - 90, 30) / 60)")  # 90 s: test
+  local bc_limit=$(( bc_budget_s + 240 < $(left) - 20 ? bc_budget_s + 240 : $(left) - 20 ))
   for m in transporter two-stream; do
-    job "bc_${task}_$m" $(( bc_budget_s + 240 )) python3 -m experiments.train --task "$task" \
+    job "bc_${task}_$m" $bc_limit python3 -m experiments.train --task "$task" \
       --method "$m" --time-budget "$bc_min" --no-progress &
   done
   wait  # both BC runs (HCLM needs the two-stream one)
@@ -66,6 +69,7 @@ chain() {
   job "pprandompush_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
     --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
     --policy pp-random-push --out "pprandompush_cluttered-$task.json" &
+  if [ $with_hclm = 0 ]; then log "skip hclm_cluttered-$task: too little time left"; wait; return; fi
   local h_min; h_min=$(python3 -c "print(max($(left) - 330, 60) / 60)")  # 330 s: val + test
   job "hclm_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.train \
     --task "cluttered-$task" --time-budget "$h_min" --eval-episodes 32 --no-progress
