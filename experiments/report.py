@@ -46,6 +46,12 @@ PAPER_TABLE_II = {
              "cluttered-align-box-corner": (95, 4.52), "cluttered-stack-block-pyramid": (87, 10.95),
              "cluttered-block-stacking": (91, 8.80), "cluttered-packing-boxes": (77, 16.31)},
 }
+# Paper Table IV (cluttered-stack-block-pyramid): ablations, (success %, mean episode length).
+PAPER_TABLE_IV = {"hclm-original-transporter": (71, 12.87), "hclm-no-hierarchy": (0, 20.0),
+                  "hclm-no-tsus": (52, 14.28), "hclm-no-seq": (79, 11.98), "hclm": (87, 10.95)}
+ABLATION_NAMES = {"hclm-original-transporter": "HCLM with original Transporter",
+                  "hclm-no-hierarchy": "HCLM w/o hierarchical policy",
+                  "hclm-no-tsus": "HCLM w/o TSUS", "hclm-no-seq": "HCLM w/o SEQ", "hclm": "HCLM"}
 # Transporter Networks (Zeng et al. 2020), 100 demos: test success % (as issue 4 quotes them).
 TRANSPORTER_100_DEMOS = {"block-insertion": 100, "place-red-in-green": 100}
 # Ravens' scripted oracles (what issue 3 asks ours to match): success %.
@@ -135,6 +141,23 @@ def table_cluttered(runs) -> list[str]:
     return lines
 
 
+def table_ablations(runs) -> list[str]:
+    task = "cluttered-stack-block-pyramid"
+    lines = [f"## Ablations on {task} (paper Table IV)", "",
+             "| method | paper | ours (any cluttered task) | ours: task, episodes, device, run |",
+             "| --- | --- | --- | --- |"]
+    for method, name in ABLATION_NAMES.items():
+        paper = PAPER_TABLE_IV[method]
+        mine = [r for r in runs if r["method"] == method and r["kind"] == "train"]
+        if not mine:
+            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | - | |")
+        for r in mine:
+            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | {_pct(r['success'])} / "
+                         f"{_num(r['length'])} | {r['task']}, {r['episodes']}, {r['device']}, "
+                         f"`{r['path']}` |")
+    return lines
+
+
 def table_bc(runs) -> list[str]:
     lines = ["## Pick&place options by BC, clean tasks (Transporter paper, 100 demos)", "",
              "| task | method | Transporter paper % | ours % | ours: episodes, device, run |",
@@ -182,6 +205,7 @@ def table_env(bench) -> list[str]:
 def render(runs, bench) -> str:
     parts = [["# hclm-jax: measured results beside the paper's", ""]]
     parts.append(table_cluttered(runs))
+    parts.append(table_ablations(runs))
     parts.append(table_bc(runs))
     if any(r.get("what") == "oracle" for r in bench):
         parts.append(table_oracle(bench))

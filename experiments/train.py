@@ -54,6 +54,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "clean task (trained first if missing; default), oracle = the task's scripted "
                         "oracle (an ablation, and a quick CPU run)")
     p.add_argument("--epochs", type=positive_int, default=None, help="hclm epochs (default: preset's)")
+    p.add_argument("--option-checkpoint", default=None, metavar="DIR",
+                   help="hclm: use this BC run of the clean task as the pick&place option instead "
+                        "of runs/<clean task>-two-stream (e.g. a --method transporter run: the "
+                        "paper's 'HCLM with original Transporter')")
+    p.add_argument("--ablation", choices=("no-tsus", "no-seq"), default=None,
+                   help="hclm ablation of the paper's Table IV: no-tsus (every transition updates "
+                        "the high level), no-seq (push target on the executed pixel only)")
     p.add_argument("--time-budget", type=positive_float, default=None, metavar="MINUTES",
                    help="stop each training phase (BC updates; HCLM epochs) early after this many "
                         "minutes, validate and checkpoint, then test as usual (default: no limit)")
@@ -70,6 +77,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--clip-weights applies to --method two-stream or hclm only")
     if args.task.startswith(tasks.CLUTTERED_PREFIX) and args.method in BC_METHODS:
         p.error(f"--method {args.method} trains pick/place by BC on clean tasks; got {args.task!r}")
+    if args.ablation is not None and args.method not in HRL_METHODS:
+        p.error("--ablation applies to --method hclm only")
+    if args.option_checkpoint is not None and (args.method not in HRL_METHODS
+                                               or args.options == "oracle"):
+        p.error("--option-checkpoint applies to --method hclm with --options bc only")
     if args.method in HRL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     return args
@@ -121,13 +133,16 @@ def run_hrl(args) -> int:
 
     from hclm_jax.training import hrl_train
 
-    run_dir = Path(args.run_dir or f"runs/{args.task}-{args.method}")
+    suffix = (f"-{args.ablation}" if args.ablation else "") + (
+        f"-{Path(args.option_checkpoint).name}" if args.option_checkpoint else "")
+    run_dir = Path(args.run_dir or f"runs/{args.task}-{args.method}{suffix}")
     progress = not args.no_progress
+    ablation = hrl_train.ABLATIONS.get(args.ablation, {})
     if args.options == "oracle":
         cfg = hrl_train.preset_config(args.preset, None, args.clip_weights, progress=progress,
                                       seed=args.seed, time_budget_s=_budget_s(args))
         cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
-                                 validation_episodes=args.eval_episodes)
+                                 validation_episodes=args.eval_episodes, **ablation)
         results = hrl_train.run_hclm(args.task, cfg, run_dir, pick_place_policy="oracle",
                                      resume=args.resume)
     else:
@@ -135,7 +150,8 @@ def run_hrl(args) -> int:
             args.task, args.preset, run_dir=run_dir, data_dir=args.data_dir,
             clip_weights=args.clip_weights, resume=args.resume, progress=progress,
             seed=args.seed, epochs=args.epochs, test_episodes=args.test_episodes,
-            time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args),
+            time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args), **ablation,
+            pick_place_checkpoint=args.option_checkpoint,
             validation_episodes=args.eval_episodes)
     print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
                                                   "test_mean_episode_length", "test_episodes",

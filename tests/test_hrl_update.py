@@ -109,6 +109,17 @@ def test_tsus_random_failed_push_before_tau_has_no_high_level_gradient(state, lo
     assert _max_abs(grads["high_level"]) > 0 and float(jnp.min(aux["gate"])) == 1.0
 
 
+def test_no_tsus_ablation_updates_the_high_level_on_every_push(state, loss_grad):
+    """``use_tsus=False`` (paper Table IV, "w/o TSUS"): a failed random push before tau, which
+    TSUS keeps from the high level, now updates it."""
+    import dataclasses
+
+    cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl, use_tsus=False))
+    grads, aux = loss_grad(state.params, state.target_params, state.batch_stats,
+                           make_batch(is_random=True, r_t=0.0), 0, cfg)
+    assert float(jnp.min(aux["gate"])) == 1.0 and _max_abs(grads["high_level"]) > 0
+
+
 def test_priorities_finite_positive_and_as_documented(state, loss_grad):
     batch = make_batch(r_t=0.75)
     batch = batch.replace(a_high=jnp.array([0, 1, 0, 1], jnp.int32),

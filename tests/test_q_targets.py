@@ -277,3 +277,18 @@ def test_config_defaults_and_validation():
         HRLConfig(gamma=1.0)
     with pytest.raises(ValueError, match="min_size"):
         ReplayConfig(buffer_size=10, min_size=20)
+
+
+def test_no_seq_ablation_updates_the_executed_pixel_only():
+    """``HRLConfig(use_seq=False)``: one-pixel region, no neighbouring bins: a plain DQN target."""
+    from hclm_jax.algorithms.hrl_config import HRLConfig
+
+    seq = HRLConfig(use_seq=False).effective_seq
+    assert (seq.k_x, seq.k_y, seq.kappa) == (0, 0, 0.0)
+    assert HRLConfig().effective_seq == HRLConfig().seq
+    target, mask = qt.seq_target(jnp.int32(11), jnp.int32(5), jnp.int32(6), jnp.float32(0.75),
+                                 jnp.float32(0.4), jnp.bool_(False), map_shape=(12, 16, 16),
+                                 gamma=0.5, config=seq)
+    assert float(mask.sum()) == 1.0 and float(mask[11, 5, 6]) == 1.0
+    np.testing.assert_allclose(float(target[11, 5, 6]), 0.75 + 0.5 * 0.4, rtol=1e-6)
+    assert float(jnp.abs(target).sum()) == pytest.approx(0.95, rel=1e-6)

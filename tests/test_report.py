@@ -24,6 +24,10 @@ def test_report_tables_from_runs_and_bench(tmp_path):
            {"task": "cluttered-block-insertion", "trained_on": "block-insertion",
             "method": "two-stream", "success_rate": 0.4, "mean_length": 5.5, "episodes": 100,
             "device": "gpu: H100"})
+    _write(runs / "abl" / "results.json",
+           {"task": "cluttered-stack-block-pyramid", "method": "hclm-no-tsus",
+            "test_success_rate": 0.3, "test_mean_episode_length": 15.0, "test_episodes": 50,
+            "device": "gpu: H100"})
     _write(runs / "unrelated.json", {"hello": 1})
     bench = tmp_path / "bench.jsonl"
     bench.write_text(json.dumps({"what": "oracle", "task": "block-insertion", "success_rate": 1.0,
@@ -48,6 +52,8 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     # Nothing measured: a dash, never a number of ours.
     rn = [l for l in lines if l.startswith("| cluttered-packing-boxes | RoManNet |")]
     assert rn == ["| cluttered-packing-boxes | RoManNet | 9 / 28.46 | - | |"]
+    abl = [l for l in lines if l.startswith("| HCLM w/o TSUS |")]
+    assert len(abl) == 1 and "52 / 14.28" in abl[0] and "30 / 15.00" in abl[0]
     bc = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
     assert len(bc) == 1 and "| 100 | 93 |" in bc[0]
     assert any(l.startswith("| block-insertion | 100 | 100 | 1.00 | 100 | 12.5 |") for l in lines)

@@ -190,11 +190,12 @@ def _transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, k, u, v, a_hig
     max_q_t = jnp.max(jnp.where(valid, q_push_t, -jnp.inf))
     target, mask = q_targets.seq_target(k, u, v, r_t, max_q_t, done_t,
                                         map_shape=config.dlan.map_shape, gamma=hrl.gamma,
-                                        config=hrl.seq)
+                                        config=hrl.effective_seq)
     mask = mask * valid
     loss_push = q_targets.push_loss(q_push_tm1, target, mask, is_push, hrl.huber_delta)
     td_push = jnp.where(is_push, q_targets.push_td_error(q_push_tm1, target, k, u, v), 0.0)
-    gate = q_targets.tsus_gate(epoch, jnp.asarray(hrl.tau), is_push, is_random, r_t)
+    gate = (q_targets.tsus_gate(epoch, jnp.asarray(hrl.tau), is_push, is_random, r_t)
+            if hrl.use_tsus else jnp.float32(1.0))
     loss_high = q_targets.high_level_loss(q_high_tm1, a_high, r_t, done_t, q_high_t, gate,
                                           hrl.gamma, hrl.huber_delta)
     td_high = q_targets.high_level_td_error(q_high_tm1, a_high, r_t, done_t, q_high_t, hrl.gamma)

@@ -192,6 +192,11 @@ class HRLConfig:
       seq: SEQ constants.
       exploration: epsilon schedules.
       replay: prioritized replay.
+      use_tsus: False = the "HCLM w/o TSUS" ablation (paper Table IV): the TSUS gate is 1 for
+        every transition. Paper's method: True.
+      use_seq: False = the "HCLM w/o SEQ" ablation (paper Table IV): the push target covers the
+        executed pixel alone (``effective_seq``: k_x = k_y = 0, kappa = 0), a plain DQN update
+        of the push map. Paper's method: True.
     """
 
     gamma: float = 0.5
@@ -209,8 +214,19 @@ class HRLConfig:
     seq: SEQConfig = dataclasses.field(default_factory=SEQConfig)
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    use_tsus: bool = True
+    use_seq: bool = True
+
+    @property
+    def effective_seq(self) -> SEQConfig:
+        """The SEQ constants the update uses: ``seq``, or a one-pixel region if not ``use_seq``."""
+        if self.use_seq:
+            return self.seq
+        return dataclasses.replace(self.seq, k_x=0, k_y=0, kappa=0.0)
 
     def __post_init__(self):
+        for name in ("use_tsus", "use_seq"):
+            _require(isinstance(getattr(self, name), bool), name, getattr(self, name), "a bool")
         _require(_is_real(self.gamma) and 0 <= self.gamma < 1, "gamma", self.gamma, "a float in [0, 1)")
         _require(_is_int(self.tau) and self.tau >= 0, "tau", self.tau, "an int >= 0 (epochs)")
         _require(_is_real(self.learning_rate) and self.learning_rate > 0, "learning_rate",

@@ -263,7 +263,8 @@ def seq_target(k_tm1: Array, u_tm1: Array, v_tm1: Array, r_t: Array, max_q_t: Ar
 
     ``Y = R_t * Filter + gamma * eta * (1 - done_t) * max_a' Q_u(o_t, a')`` on the region behind
     the executed pixel of map ``k_tm1``; ``kappa * Y`` on the corresponding regions of maps
-    ``(k_tm1 -+ 1) mod K``; every other pixel and bin has mask 0 (no loss). Regions and their
+    ``(k_tm1 -+ 1) mod K`` (none if ``kappa`` is 0); every other pixel and bin has mask 0 (no
+    loss). Regions and their
     placement are defined in the module docstring. Filter uses offsets relative to the region's
     own anchor pixel, so the anchor gets ``R_t * Filter(0, 0)`` (= R_t for ``"peak1"``).
 
@@ -290,7 +291,8 @@ def seq_target(k_tm1: Array, u_tm1: Array, v_tm1: Array, r_t: Array, max_q_t: Ar
     is_exec = bins == k
     is_next = (bins == next_k) & ~is_exec
     is_prev = (bins == prev_k) & ~is_exec & ~is_next
-    in_set = is_exec | is_next | is_prev
+    # kappa = 0 leaves the neighbouring bins out (no loss there), rather than pulling them to 0.
+    in_set = is_exec | ((is_next | is_prev) if config.kappa > 0 else False)
     angle_weight = jnp.where(is_exec, 1.0, jnp.where(in_set, config.kappa, 0.0))
 
     # Anchor of each map's region: the executed pixel moved into map j's frame.

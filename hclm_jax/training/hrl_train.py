@@ -765,7 +765,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     writer.write(epoch, _eval_metrics("test", test))
     ts_cfg = config.train.dlan.two_stream
     results = {
-        "task": task_name, "method": "hclm",
+        "task": task_name, "method": method_name(config, option_name),
         "test_success_rate": test["success_rate"],
         "test_mean_episode_length": test["mean_episode_length"],
         "test_mean_reward": test["mean_reward"], "test_episodes": test["episodes"],
@@ -800,6 +800,17 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
 
 # -- the whole pipeline (body of ``python -m experiments.train --method hclm``) ------------------
 
+ABLATIONS = {"no-tsus": {"use_tsus": False}, "no-seq": {"use_seq": False}}
+
+
+def method_name(config: HCLMConfig, option_name: str = "") -> str:
+    """``hclm``, or with the suffixes of the ablations of Table IV: ``-no-tsus``, ``-no-seq``,
+    ``-original-transporter`` (the option is a BC run of ``--method transporter``)."""
+    hc = config.hrl
+    return ("hclm" + ("" if hc.use_tsus else "-no-tsus") + ("" if hc.use_seq else "-no-seq")
+            + ("-original-transporter" if option_name.startswith("bc transporter") else ""))
+
+
 def clean_task_name(task_name: str) -> str:
     """``cluttered-X`` -> ``X`` (the task whose BC pick&place option HCLM freezes)."""
     from hclm_jax.env import tasks
@@ -828,7 +839,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
       bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
       bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
       overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
-        ``validation_episodes``, ``test_episodes`` (HRLConfig); None values are ignored.
+        ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq`` (HRLConfig; the
+        last two select the ablations of ``ABLATIONS``); None values are ignored.
     """
     from hclm_jax.training import bc_train
 
@@ -844,7 +856,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
         pick_place_checkpoint = str(bc_dir)
     top = {k: overrides.pop(k) for k in ("num_envs", "seed", "time_budget_s") if k in overrides}
     hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
-                                            "test_episodes") if k in overrides}
+                                            "test_episodes", "use_tsus", "use_seq")
+              if k in overrides}
     if overrides:
         raise ValueError(f"unknown overrides {sorted(overrides)}")
     cfg = preset_config(preset, pick_place_checkpoint, clip_weights, progress=progress, **top)
