@@ -75,8 +75,12 @@ chain() {
     --task "cluttered-$task" --time-budget "$h_min" --eval-episodes 32 --no-progress
   wait
 }
-chain block-insertion &
-chain place-red-in-green &
+if [ "$(left)" -gt 450 ]; then
+  chain block-insertion &
+  chain place-red-in-green &
+else
+  log "skip demos, BC and HCLM: $(left) s left"
+fi
 
 # C. oracle benchmark, four processes of three tasks.
 for group in block-insertion,cluttered-block-insertion,stack-block-pyramid \
