@@ -1,8 +1,8 @@
-"""Evaluate a saved pick/place policy (issue 4; DESIGN section 8).
+"""Evaluate a saved pick/place policy or HCLM run (issues 4 and 5; DESIGN sections 8, 9).
 
     python -m experiments.evaluate --task block-insertion --checkpoint DIR [--episodes N]
         [--step best|latest|K] [--split test|validation] [--batch-size B] [--out FILE]
-        [--policy option|pp-random-push]
+        [--policy option|pp-random-push] [--n-additional K]
 
 DIR is a run directory, its ``checkpoints/`` directory or one ``step_*`` directory. Runs N
 greedy episodes (default 100) on the test seeds, prints the success rate and mean episode length
@@ -12,6 +12,10 @@ A missing or corrupt checkpoint exits 1 with a message; bad arguments exit 2.
 Baselines of the paper's Table II from a clean task's BC run: ``--task cluttered-X`` with the
 default ``--policy option`` is Pick&Place-only; ``--policy pp-random-push`` alternates that
 option with random pushes (Pick&Place+Random push, ``hclm_jax.training.baselines``).
+
+An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
+own pick&place option; ``--n-additional K`` changes the number of grey cubes (6..16) for the
+generalization test of the paper's Table III (trained with 6).
 """
 from __future__ import annotations
 
@@ -40,6 +44,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--policy", default="option", choices=("option", "pp-random-push"),
                    help="option: the saved pick&place policy alone (default); pp-random-push: "
                         "it alternated with random pushes (paper's Pick&Place+Random push)")
+    p.add_argument("--n-additional", type=positive_int, default=None,
+                   help="grey cubes in a cluttered task (6..16; default: the task's 6)")
     p.add_argument("--progress", action="store_true", help="progress bar over episodes")
     args = p.parse_args(argv)
     if args.task not in tasks.names():
@@ -59,6 +65,16 @@ def main(argv=None) -> int:
     runtime.enable_compilation_cache()
     from hclm_jax.training import bc_train, checkpoints, seeds
 
+    from hclm_jax.training import hrl_train
+
+    if hrl_train.is_hclm_checkpoint(args.checkpoint):
+        return _evaluate_hclm(args)
+    if args.n_additional is not None:
+        from hclm_jax.env import tasks
+
+        if not args.task.startswith(tasks.CLUTTERED_PREFIX):
+            print("error: --n-additional applies to cluttered tasks only", file=sys.stderr)
+            return 2
     try:
         agent, config, step = bc_train.load_agent(args.checkpoint, args.step)
     except checkpoints.CheckpointError as e:
@@ -67,21 +83,22 @@ def main(argv=None) -> int:
     split_seeds = (seeds.test_seeds if args.split == "test" else seeds.validation_seeds)(args.episodes)
     t0 = time.perf_counter()
     batch = min(args.batch_size, args.episodes)
-    if args.policy == "option":
+    if args.policy == "option" and args.n_additional is None:
         evaluate = bc_train.make_env_evaluator(args.task, batch, args.progress)
         out = evaluate(agent, split_seeds)
     else:
-        from hclm_jax.env import tasks
         from hclm_jax.env.env import Env
         from hclm_jax.training import baselines, rollout
 
-        policy = baselines.alternating_policy(bc_train.params_policy(agent.config))
-        res = rollout.run_episodes(Env(tasks.make(args.task)), policy, split_seeds, batch,
+        policy = bc_train.params_policy(agent.config)
+        if args.policy == "pp-random-push":
+            policy = baselines.alternating_policy(policy)
+        res = rollout.run_episodes(Env(_task(args)), policy, split_seeds, batch,
                                    progress_bar=args.progress, params=agent.variables)
         out = bc_train.summarize_episodes(res.success, res.length,
                                           {"env_steps_per_s": res.env_steps / max(res.wall_s, 1e-9)})
     result = {"task": args.task, "trained_on": config.task, "method": config.method,
-              "policy": args.policy,
+              "policy": args.policy, "n_additional": args.n_additional,
               "checkpoint": str(args.checkpoint), "step": step, "split": args.split,
               **out, "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
     print(f"{args.task} ({args.split}, {out['episodes']} episodes, step {step}): "
@@ -89,11 +106,60 @@ def main(argv=None) -> int:
     path = Path(args.out) if args.out else (
         checkpoints.checkpoint_root(args.checkpoint).parent
         / f"evaluate-{args.task}-{args.split}-{args.episodes}"
-          f"{'' if args.policy == 'option' else '-' + args.policy}.json")
+          f"{'' if args.policy == 'option' else '-' + args.policy}"
+          f"{'' if args.n_additional is None else f'-clutter{args.n_additional}'}.json")
+    _write(path, result)
+    return 0
+
+
+def _task(args):
+    """The task of ``args.task``, with ``--n-additional`` grey cubes if given."""
+    import dataclasses
+
+    from hclm_jax.env import tasks
+
+    cfg = tasks.default_config(args.task)
+    if args.n_additional is not None:
+        cfg = dataclasses.replace(cfg, clutter=dataclasses.replace(cfg.clutter,
+                                                                   n_additional=args.n_additional))
+    return tasks.make(args.task, cfg)
+
+
+def _write(path: Path, result: dict) -> None:
+    """Write ``result`` as JSON to ``path`` (a new name if it exists: nothing is overwritten)."""
     if path.exists():
         path = path.with_name(f"{path.stem}-{int(time.time())}{path.suffix}")
     path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
+
+
+def _evaluate_hclm(args) -> int:
+    from hclm_jax import runtime
+    from hclm_jax.training import checkpoints, hrl_train
+
+    if args.policy != "option":
+        print("error: --policy applies to BC checkpoints; an HCLM run uses its own option",
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
+                                     args.split, args.n_additional)
+    except checkpoints.CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    result = {"method": "hclm", "checkpoint": str(args.checkpoint), "split": args.split, **out,
+              "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
+    print(f"{args.task} ({args.split}, {out['episodes']} episodes, epoch {out['epoch']}, "
+          f"{out['n_additional']} grey cubes): success rate {out['success_rate']:.3f}, mean "
+          f"episode length {out['mean_episode_length']:.2f}")
+    root = checkpoints.checkpoint_root(args.checkpoint)
+    path = Path(args.out) if args.out else (
+        root.parent / f"evaluate-{args.task}-{args.split}-{args.episodes}-clutter{out['n_additional']}.json")
+    _write(path, result)
     return 0
 
 

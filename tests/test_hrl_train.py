@@ -194,3 +194,29 @@ def test_resume_continues_from_checkpoint(first_run):
     # Without resume, nothing is overwritten.
     with pytest.raises(FileExistsError, match="results.json"):
         hrl_train.run_hclm(_task(), cfg, run_dir, pick_place_policy="oracle")
+
+
+def test_evaluate_run_reuses_the_saved_option(first_run, tmp_path):
+    """Evaluation of a saved HCLM run with its own option (here the oracle), on test seeds."""
+    from experiments import evaluate as evaluate_cli
+
+    cfg, run_dir, _, _ = first_run
+    assert hrl_train.is_hclm_checkpoint(run_dir) and not hrl_train.is_hclm_checkpoint(tmp_path)
+    out = hrl_train.evaluate_run(run_dir, _task(), episodes=2)
+    assert out["episodes"] == 2 and out["pick_place_option"].startswith("oracle")
+    assert 0 <= out["success_rate"] <= 1 and len(out["success"]) == 2
+    # The run's own test of its best epoch ran the same seeds with the same weights.
+    saved = json.loads((run_dir / "results.json").read_text())
+    if out["epoch"] == saved["best_epoch"]:
+        assert out["success"] == saved["test_success"][:2]
+        assert out["length"] == saved["test_length"][:2]
+    with pytest.raises(ValueError, match="trained on"):
+        hrl_train.evaluate_run(run_dir, "cluttered-packing-boxes", episodes=1)
+    with pytest.raises(ValueError, match="n_additional"):
+        hrl_train.evaluate_run(run_dir, _task(), episodes=1, n_additional=8)
+    (tmp_path / "ck").mkdir()
+    with pytest.raises(checkpoints.CheckpointError):
+        hrl_train.evaluate_run(tmp_path / "ck", episodes=1)
+    # The CLI sends an HCLM run to evaluate_run; a BC-only flag is refused.
+    assert evaluate_cli.main(["--task", "cluttered-block-insertion", "--checkpoint", str(run_dir),
+                              "--policy", "pp-random-push"]) == 2

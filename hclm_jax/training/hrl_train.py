@@ -798,6 +798,77 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     return results
 
 
+def is_hclm_checkpoint(path) -> bool:
+    """True if ``path`` (run, checkpoints or step directory) holds an HCLM (DLAN) checkpoint."""
+    try:
+        saved = checkpoints.load_config(checkpoints.checkpoint_root(path))
+    except checkpoints.CheckpointError:
+        return False
+    return isinstance(saved, dict) and "train" in saved and "num_envs" in saved
+
+
+def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None, episodes: int = 100,
+                 step: int | str = "best", split: str = "test",
+                 n_additional: int | None = None) -> dict:
+    """Greedy evaluation of a saved HCLM run, e.g. on more clutter (paper Table III).
+
+    Args:
+      run_dir: an HCLM run directory (``checkpoints/`` and ``results.json`` inside); its
+        ``results.json`` names the task and the pick&place option (the BC run or the oracle).
+      task_name: task to run (default: the run's); a cluttered task with the same clean task,
+        or a ``Task`` object (then ``n_additional`` must be None).
+      episodes: episodes on ``split`` seeds, ``num_envs`` at a time.
+      step: "best", "latest" or an epoch.
+      split: "test" or "validation".
+      n_additional: grey cubes in the scene (``ClutterConfig.n_additional``, 6..16; default:
+        the task's default). The paper trains with 6 and tests 6..16.
+    Returns:
+      ``evaluate``'s dict plus task, n_additional, epoch, pick_place_option.
+    Raises:
+      checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
+    """
+    from hclm_jax.env import tasks
+
+    run_dir = Path(run_dir)
+    root = checkpoints.checkpoint_root(run_dir)
+    results_path = root.parent / RESULTS_FILE
+    if not results_path.exists():
+        raise checkpoints.CheckpointError(
+            f"{results_path} is missing: evaluate a finished HCLM run (its results.json names "
+            "the task and the pick&place option), or finish it with --resume")
+    saved = json.loads(results_path.read_text())
+    task_obj = task_name if isinstance(task_name, Task) else None
+    task_name = task_obj.name if task_obj is not None else (task_name or saved["task"])
+    if clean_task_name(task_name) != clean_task_name(saved["task"]):
+        raise ValueError(f"{run_dir} was trained on {saved['task']!r}; its option cannot run "
+                         f"{task_name!r}")
+    state, config, meta = load_train_state(root, step)
+    option = saved.get("pick_place_option", "")
+    if option.startswith(ORACLE):
+        policy = ORACLE
+    else:
+        config = dataclasses.replace(config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
+        policy = None
+    cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
+    if n_additional is not None and (task_obj is not None or not cluttered):
+        raise ValueError("n_additional applies to named cluttered tasks only")
+    if task_obj is not None:
+        task, n_cubes = task_obj, None
+    else:
+        task_cfg = tasks.default_config(task_name)
+        if n_additional is not None:
+            task_cfg = dataclasses.replace(task_cfg, clutter=dataclasses.replace(
+                task_cfg.clutter, n_additional=n_additional))
+        task = task_name if n_additional is None else tasks.make(task_name, task_cfg)
+        n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
+    if policy is None:
+        policy, option = _resolve_pick_place(task_name, config, None)
+    rt = _runtime_for(task, config, policy)
+    split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
+    ev = evaluate(rt, state.variables, split_seeds)
+    return {"task": task_name, "n_additional": n_cubes, "epoch": int(meta["step"]), "pick_place_option": option, **ev}
+
+
 # -- the whole pipeline (body of ``python -m experiments.train --method hclm``) ------------------
 
 ABLATIONS = {"no-tsus": {"use_tsus": False}, "no-seq": {"use_seq": False}}
