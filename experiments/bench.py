@@ -38,6 +38,14 @@ def _peak_memory_bytes() -> int:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # CPU: process RSS
 
 
+def _record(out, row: dict) -> None:
+    """Flush the printed table and append ``row`` as a JSON line to ``out`` (if given)."""
+    sys.stdout.flush()
+    if out:
+        with open(out, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+
 def random_actions(key, obs):
     """Random actions [B]: primitive 50/50, p0 on a random object pixel, p1 anywhere, random bin."""
     import jax
@@ -166,14 +174,12 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
             msg = str(e).splitlines()[0][:200]
             print(f"{b:>6} failed: {msg}")
             rows.append({"what": "env", "device": device, "batch": b, "error": msg})
+            _record(out, rows[-1])
             continue
         rows.append(row)
         print(f"{b:>6} {row['primitives_per_s']:>10.1f} {row['heightmaps_per_s']:>10.1f} "
               f"{phys:>10.1f} {phys * dt:>10.2f} {fns['compile_s']:>10.1f} {row['peak_memory_mb']:>9.0f}")
-        sys.stdout.flush()
-        if out:
-            with open(out, "a") as f:
-                f.write(json.dumps(row) + "\n")
+        _record(out, row)
     return rows
 
 
@@ -200,6 +206,7 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out):
             msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
             print(f"{name:<34} failed: {msg}")
             rows.append({"what": "oracle", "device": device, "task": name, "error": msg})
+            _record(out, rows[-1])
             continue
         n_ok = int(res.success.sum())
         row = {"what": "oracle", "device": device, "task": name, "episodes": len(res.success),
@@ -213,10 +220,7 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out):
         print(f"{name:<34} {row['success_rate']:>8.2f} {row['mean_episode_length']:>8.2f} "
               f"{row['episodes_per_s']:>8.2f} {row['demos_per_s']:>8.2f} "
               f"{row['env_steps_per_s']:>8.1f} {t_warm:>9.1f}")
-        sys.stdout.flush()
-        if out:
-            with open(out, "a") as f:
-                f.write(json.dumps(row) + "\n")
+        _record(out, row)
     return rows
 
 
