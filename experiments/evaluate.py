@@ -63,9 +63,7 @@ def main(argv=None) -> int:
     from hclm_jax import runtime
 
     runtime.enable_compilation_cache()
-    from hclm_jax.training import bc_train, checkpoints, seeds
-
-    from hclm_jax.training import hrl_train
+    from hclm_jax.training import bc_train, checkpoints, hrl_train, seeds
 
     if hrl_train.is_hclm_checkpoint(args.checkpoint):
         return _evaluate_hclm(args)
@@ -114,15 +112,9 @@ def main(argv=None) -> int:
 
 def _task(args):
     """The task of ``args.task``, with ``--n-additional`` grey cubes if given."""
-    import dataclasses
-
     from hclm_jax.env import tasks
 
-    cfg = tasks.default_config(args.task)
-    if args.n_additional is not None:
-        cfg = dataclasses.replace(cfg, clutter=dataclasses.replace(cfg.clutter,
-                                                                   n_additional=args.n_additional))
-    return tasks.make(args.task, cfg)
+    return tasks.make(args.task, tasks.config_with_clutter(args.task, args.n_additional))
 
 
 def _write(path: Path, result: dict) -> None:

@@ -20,9 +20,10 @@ import jax.numpy as jnp
 
 from hclm_jax import workspace
 from hclm_jax.algorithms import exploration
+from hclm_jax.algorithms.hrl_config import ExplorationConfig
 from hclm_jax.env.env import PICK_PLACE, PUSH, Action
 
-DEFAULT_OBJECT_HEIGHT_THRESHOLD = 0.005  # m, ExplorationConfig's default
+DEFAULT_OBJECT_HEIGHT_THRESHOLD = ExplorationConfig.object_height_threshold  # m, HCLM's rule
 
 
 def random_push(key: jax.Array, height: jax.Array,

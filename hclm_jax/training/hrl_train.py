@@ -855,10 +855,7 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     if task_obj is not None:
         task, n_cubes = task_obj, None
     else:
-        task_cfg = tasks.default_config(task_name)
-        if n_additional is not None:
-            task_cfg = dataclasses.replace(task_cfg, clutter=dataclasses.replace(
-                task_cfg.clutter, n_additional=n_additional))
+        task_cfg = tasks.config_with_clutter(task_name, n_additional)
         task = task_name if n_additional is None else tasks.make(task_name, task_cfg)
         n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
     if policy is None:

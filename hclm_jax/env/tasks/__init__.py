@@ -42,6 +42,20 @@ def default_config(name: str):
     return importlib.import_module(MODULES[base]).default_config()
 
 
+def config_with_clutter(name: str, n_additional: int | None = None):
+    """``default_config(name)`` with ``clutter.n_additional`` replaced (if not None): e.g. the
+    6..16 grey cubes of the paper's generalization test. Raises ValueError for clean tasks."""
+    import dataclasses
+
+    config = default_config(name)
+    if n_additional is None:
+        return config
+    if not _split(name)[1]:
+        raise ValueError(f"n_additional applies to cluttered tasks only, got {name!r}")
+    return dataclasses.replace(config, clutter=dataclasses.replace(config.clutter,
+                                                                   n_additional=n_additional))
+
+
 def make(name: str, config=None) -> Task:
     """Build task ``name`` with ``config`` (its module's ``default_config()`` if None)."""
     base, cluttered = _split(name)
