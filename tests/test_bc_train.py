@@ -182,16 +182,21 @@ def test_agent_gives_valid_greedy_actions():
     one, valid = agent.policy(jax.random.key(0), types.SimpleNamespace(obs=obs))
     assert one.p0.shape == (2,) and bool(valid)
     np.testing.assert_array_equal(one.p1, action.p1[1])
-    # Its value for the implicit-greedy ablation: the largest softmax probability of the pick map.
+    # Its value for the implicit-greedy ablation: the largest softmax probability of the pick map,
+    # beside the same action.
     probs = np.asarray(jax.nn.softmax(np.asarray(pick_logits).reshape(3, -1), axis=-1))
     batch_state = types.SimpleNamespace(obs=types.SimpleNamespace(rgb=rgb, height=height))
-    np.testing.assert_allclose(agent.pick_value(None, batch_state), probs.max(-1), rtol=1e-5)
-    np.testing.assert_allclose(agent.pick_value(None, types.SimpleNamespace(obs=obs)),
-                               probs[1].max(), rtol=1e-5)
+    valued, valid, value = agent.valued_policy(None, batch_state)
+    np.testing.assert_array_equal(np.asarray(valued.p1), np.asarray(action.p1))
+    assert np.all(np.asarray(valid))
+    np.testing.assert_allclose(value, probs.max(-1), rtol=1e-5)
+    one_valued, _, one_value = agent.valued_policy(None, types.SimpleNamespace(obs=obs))
+    np.testing.assert_array_equal(one_valued.p0, action.p0[1])
+    np.testing.assert_allclose(one_value, probs[1].max(), rtol=1e-5)
     from hclm_jax.training import hrl_train
 
-    assert hrl_train.option_value(agent.policy) == agent.pick_value
-    assert hrl_train.option_value(lambda key, state: None) is None
+    assert hrl_train.valued_option(agent.policy) == agent.valued_policy
+    assert hrl_train.valued_option(lambda key, state: None) is None
 
 
 def test_resume_equals_uninterrupted_run_and_keeps_best(dataset, tmp_path):

@@ -291,8 +291,9 @@ def test_policy_step_high_level_modes(state):
     np.testing.assert_array_equal(step("alternating"), [PICK_PLACE, PUSH, PICK_PLACE, PUSH])
     q_max = np.asarray(learned.q_push_max)
     assert np.all(np.isfinite(q_max))
-    high = lambda key, w: jnp.float32(q_max.max() + 1.0)  # noqa: E731
-    low = lambda key, w: jnp.float32(q_max.min() - 1.0)  # noqa: E731
+    # Valued options: (action, valid, value), the value compared with the push maps' maximum.
+    high = lambda key, w: (pp, jnp.bool_(True), jnp.float32(q_max.max() + 1.0))  # noqa: E731
+    low = lambda key, w: (pp, jnp.bool_(True), jnp.float32(q_max.min() - 1.0))  # noqa: E731
     np.testing.assert_array_equal(step("implicit-greedy", high), [PICK_PLACE] * B)
     np.testing.assert_array_equal(step("implicit-greedy", low), [PUSH] * B)
     # Exploration steps ignore the values: the same random draw as HCLM's.

@@ -246,7 +246,7 @@ def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
     loss = jnp.mean(w * (loss_push + loss_high))
     priorities = jax.lax.stop_gradient(
         jnp.where(is_push, jnp.abs(td_push), 0.0) + gate * jnp.abs(td_high))
-    q_push_max = jnp.max(jnp.where(valid, online.q_push, -jnp.inf), axis=(1, 2, 3))
+    q_push_max = jnp.max(dlan.invalid_to(online.q_push, config.dlan), axis=(1, 2, 3))
     aux = {"priorities": priorities, "td_push": td_push, "td_high": td_high, "gate": gate,
            "loss_push": jnp.mean(w * loss_push), "loss_high": jnp.mean(w * loss_high),
            "q_high": online.q_high, "q_push_max": jax.lax.stop_gradient(q_push_max),
@@ -335,6 +335,6 @@ def act(variables: dict, key: Array, obs: Array, epsilon_high: Array, epsilon_pu
         keys, out.q_push, out.q_high, height, jnp.asarray(epsilon_high, jnp.float32),
         jnp.asarray(epsilon_push, jnp.float32))
     row, col, _ = dlan.map_to_image_pixel(push.k, push.u, push.v, config.dlan)
-    q_push_max = jnp.max(jnp.where(valid, out.q_push, -jnp.inf), axis=(1, 2, 3))
+    q_push_max = jnp.max(dlan.invalid_to(out.q_push, config.dlan), axis=(1, 2, 3))
     return HRLAction(high=high, push=push, pixel=jnp.stack([row, col], axis=-1), rot=push.k,
                      q_high=out.q_high, q_push_max=q_push_max)

@@ -217,12 +217,12 @@ class HRLConfig:
         ``"learned"`` (HCLM): DLAN's high-level branch, trained on the TSUS-gated target.
         ``"implicit-greedy"`` (the "HCLM w/o hierarchical policy" ablation of Table IV, "same as
         RoManNet"): no high-level Q is learned; a greedy step pushes when the push maps' maximum
-        exceeds the pick&place option's value (``pick_place_value``; for a BC option the pick
-        attention's largest softmax probability, ours) and picks&places otherwise; exploration
-        steps still draw the primitive with the high-level epsilon, so that the push branch
-        trains on the same kind of data as HCLM's. ``"alternating"`` (the high level of the
-        RoManNet-demo baseline, paper V-B): pick&place on even steps, push on odd steps, in
-        training and test; no high-level Q is learned. Paper's method: "learned".
+        exceeds the pick&place option's value (``hrl_train.valued_option``; for a BC option
+        the pick attention's largest softmax probability, ours) and picks&places otherwise;
+        exploration steps still draw the primitive with the high-level epsilon, so that the
+        push branch trains on the same kind of data as HCLM's. ``"alternating"`` (the high
+        level of the RoManNet-demo baseline, paper V-B): pick&place on even steps, push on odd
+        steps, in training and test; no high-level Q is learned. Paper's method: "learned".
     """
 
     gamma: float = 0.5

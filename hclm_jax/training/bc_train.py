@@ -409,27 +409,25 @@ def device_data(data: Mapping[str, Any]) -> dict:
 
 def greedy_actions(pick: PickNet, place: PlaceNet, pick_variables, place_variables,
                    rgb: jax.Array, height: jax.Array):
-    """Greedy pick&place of a batch of observations.
+    """Greedy pick&place of a batch of observations, with the option's confidence.
 
     Args:
       rgb: uint8 [B, H, W, 3]; height: float [B, H, W] metres.
     Returns:
-      (p0 [B, 2] int32, p1 [B, 2] int32, rot [B] int32 of ``place_rotations``).
+      (p0 [B, 2] int32, p1 [B, 2] int32, rot [B] int32 of ``place_rotations``, confidence [B]
+      float32): confidence is the largest softmax probability of the pick attention over all
+      pixels (in (0, 1]), the option's value in the implicit-greedy selection of the "HCLM w/o
+      hierarchical policy" ablation (``HRLConfig.high_level``). Ours: the paper does not say
+      which BC output it compared with the push Q values. Callers that drop it pay nothing
+      (XLA removes the unused softmax).
     """
     x = workspace.network_input(rgb, height)
-    p0, _ = jax.vmap(bc.argmax_action)(pick.apply(pick_variables, x))
+    pick_logits = pick.apply(pick_variables, x)
+    p0, _ = jax.vmap(bc.argmax_action)(pick_logits)
     p1, rot = jax.vmap(bc.argmax_action)(place.apply(place_variables, x, p0))
-    return p0, p1, rot
-
-
-def pick_confidence(pick: PickNet, pick_variables, rgb: jax.Array, height: jax.Array) -> jax.Array:
-    """[B] largest softmax probability of the pick attention over all pixels (in (0, 1]): the
-    option's value in the implicit-greedy selection of the "HCLM w/o hierarchical policy"
-    ablation (``HRLConfig.high_level``). Ours: the paper does not say which BC output it
-    compared with the push Q values."""
-    logits = pick.apply(pick_variables, workspace.network_input(rgb, height))
-    flat = logits.reshape(logits.shape[0], -1).astype(jnp.float32)
-    return jnp.max(jax.nn.softmax(flat, axis=-1), axis=-1)
+    flat = pick_logits.reshape(pick_logits.shape[0], -1).astype(jnp.float32)
+    confidence = jnp.max(jax.nn.softmax(flat, axis=-1), axis=-1)
+    return p0, p1, rot, confidence
 
 
 class TransporterAgent:
@@ -445,23 +443,26 @@ class TransporterAgent:
         self.config = config
         self.pick_variables, self.place_variables = pick_variables, place_variables
         self._act = jax.jit(functools.partial(greedy_actions, PickNet(config), PlaceNet(config)))
-        self._confidence = jax.jit(functools.partial(pick_confidence, PickNet(config)))
 
     @classmethod
     def from_state(cls, config: TransporterConfig, state: TrainState) -> "TransporterAgent":
         return cls(config, _variables(state.pick), _variables(state.place))
 
     def act(self, rgb, height):
+        return self._act_and_value(rgb, height)[0]
+
+    def _act_and_value(self, rgb, height):
+        """(``env.Action``, confidence [] or [B] float32) of one observation or a batch."""
         from hclm_jax.env.env import PICK_PLACE, Action
 
         single = jnp.ndim(rgb) == 3
         rgb, height = (rgb[None], height[None]) if single else (rgb, height)
-        p0, p1, rot = self._act(self.pick_variables, self.place_variables, rgb, height)
+        p0, p1, rot, confidence = self._act(self.pick_variables, self.place_variables, rgb, height)
         prim = jnp.full(rot.shape, PICK_PLACE, jnp.int32)
         action = Action(primitive=prim, p0=p0, p1=p1, rot=rot)
         if single:
-            action = jax.tree_util.tree_map(lambda a: a[0], action)
-        return action
+            action, confidence = jax.tree_util.tree_map(lambda a: a[0], (action, confidence))
+        return action, confidence
 
     def policy(self, key, state):
         del key  # greedy
@@ -470,14 +471,12 @@ class TransporterAgent:
 
     __call__ = policy
 
-    def pick_value(self, key, state):
-        """``pick_confidence`` of ``state.obs`` (batched or not): [] or [B] float32."""
-        del key
-        rgb, height = state.obs.rgb, state.obs.height
-        single = jnp.ndim(rgb) == 3
-        value = self._confidence(self.pick_variables, rgb[None] if single else rgb,
-                                 height[None] if single else height)
-        return value[0] if single else value
+    def valued_policy(self, key, state):
+        """``policy`` with the option's value: (Action, valid, confidence [] or [B] float32),
+        the confidence of ``greedy_actions`` from the same network pass."""
+        del key  # greedy
+        action, confidence = self._act_and_value(state.obs.rgb, state.obs.height)
+        return action, jnp.ones(jnp.shape(action.rot), bool), confidence
 
     @property
     def variables(self) -> tuple:
@@ -496,8 +495,8 @@ def params_policy(config: TransporterConfig) -> Callable:
 
     def policy(variables, key, state):
         del key  # greedy
-        p0, p1, rot = greedy_actions(pick, place, variables[0], variables[1],
-                                     state.obs.rgb[None], state.obs.height[None])
+        p0, p1, rot, _ = greedy_actions(pick, place, variables[0], variables[1],
+                                        state.obs.rgb[None], state.obs.height[None])
         action = Action(primitive=jnp.int32(PICK_PLACE), p0=p0[0], p1=p1[0], rot=rot[0])
         return action, jnp.ones((), bool)
 

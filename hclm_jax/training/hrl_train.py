@@ -87,7 +87,8 @@ from hclm_jax.training import checkpoints, metrics as metrics_lib, seeds as seed
 Array = jax.Array
 log = logging.getLogger(__name__)
 PickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array]]
-PickPlaceValue = Callable[[Array, EnvState], Array]  # (key, one world) -> [] float
+# (key, one world) -> (Action, valid, value [] float): an option that also rates its action
+ValuedPickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array, Array]]
 
 PRESETS = ("small", "default")
 BEST_METRIC = "eval/success_rate"
@@ -240,14 +241,15 @@ def dlan_to_env_pixel(pixel: Array, stride: int) -> Array:
 
 
 def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: PickPlacePolicy,
-                pick_place_value: PickPlaceValue | None, variables: dict, key: Array,
+                valued_option: ValuedPickPlacePolicy | None, variables: dict, key: Array,
                 state: EnvState, epsilon_high: Array, epsilon_push: Array) -> tuple[Action, dict]:
     """HCLM's decision for a batch of worlds (module docstring, step 1).
 
     ``train_config.hrl.high_level`` says who chooses push vs pick&place: DLAN's high level
-    ("learned"), the larger of the push maps' maximum and ``pick_place_value(key, state)`` (one
-    world -> [] float; None: 1 where the option acts, 0 where it refuses) on greedy steps
-    ("implicit-greedy"), or the step parity ("alternating": pick&place on even steps).
+    ("learned"), the larger of the push maps' maximum and the option's value on greedy steps
+    ("implicit-greedy": ``valued_option(key, state)`` gives the action and its value from one
+    network pass and stands in for ``pick_place_policy``; None: the value is 1 where the option
+    acts, 0 where it refuses), or the step parity ("alternating": pick&place on even steps).
 
     Returns:
       (Action [B], record): ``a_high`` [B] executed high-level action, ``push_k/u/v`` [B] push in
@@ -260,14 +262,17 @@ def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: Pi
     a = hrl.act(variables, k_dlan, x, epsilon_high, epsilon_push, train_config)
     b = x.shape[0]
     pp_keys = jax.random.split(k_pp, b)
-    pp, pp_valid = jax.vmap(pick_place_policy)(pp_keys, state)
     want_pp = a.high.action == HIGH_LEVEL_PICK_PLACE
     mode = train_config.hrl.high_level
+    if mode == "implicit-greedy" and valued_option is not None:
+        pp, pp_valid, value = jax.vmap(valued_option)(pp_keys, state)
+    else:
+        pp, pp_valid = jax.vmap(pick_place_policy)(pp_keys, state)
+        value = pp_valid
     if mode == "alternating":
         want_pp = state.steps % 2 == 0
     elif mode == "implicit-greedy":
-        value = (jnp.asarray(pp_valid, jnp.float32) if pick_place_value is None
-                 else jax.vmap(pick_place_value)(pp_keys, state).astype(jnp.float32))
+        value = jnp.asarray(value, jnp.float32)
         want_pp = jnp.where(a.high.is_random, want_pp, value >= a.q_push_max)
     do_pp = want_pp & jnp.asarray(pp_valid, bool)
     push_p0 = dlan_to_env_pixel(a.pixel, stride)
@@ -397,12 +402,12 @@ class _Runtime:
                                  f"{pick_place_policy!r}")
             pick_place_policy = rollout.oracle_policy(self.env)
         self.pick_place_policy = pick_place_policy
-        self.pick_place_value = option_value(pick_place_policy)
+        self.valued_option = valued_option(pick_place_policy)
         self.buffer = make_buffer(config)
         n_updates = hc.updates_per_step * config.num_envs
         train = _static_train_config(config)
         self.policy = jax.jit(functools.partial(policy_step, train, config.obs_stride,
-                                                pick_place_policy, self.pick_place_value))
+                                                pick_place_policy, self.valued_option))
         self.store_and_update = jax.jit(
             functools.partial(store_and_update, train, self.buffer, n_updates),
             donate_argnums=(0, 1))
@@ -417,12 +422,12 @@ class _Runtime:
         return _strip(new), new.info
 
 
-def option_value(pick_place_policy) -> PickPlaceValue | None:
-    """The pick&place option's value for the implicit-greedy selection: a BC agent's
-    ``pick_value`` when the policy is ``TransporterAgent.policy`` (or an object with a
-    ``pick_value`` method), else None (the option counts 1 wherever it acts)."""
+def valued_option(pick_place_policy) -> ValuedPickPlacePolicy | None:
+    """The option with its value, for the implicit-greedy selection: a BC agent's
+    ``valued_policy`` when the policy is ``TransporterAgent.policy`` (or an object with a
+    ``valued_policy`` method), else None (the option counts 1 wherever it acts)."""
     owner = getattr(pick_place_policy, "__self__", pick_place_policy)
-    return getattr(owner, "pick_value", None)
+    return getattr(owner, "valued_policy", None)
 
 
 def _static_train_config(config: HCLMConfig) -> HRLTrainConfig:
