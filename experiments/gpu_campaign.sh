@@ -42,9 +42,11 @@ job() {
   nproc; } > "$R/machine.txt" 2>&1
 log "machine: $(tr '\n' ' ' < "$R/machine.txt")"
 
-# A. simulator benchmark, alone on the GPU.
-job bench_env $(( $(left) < 330 ? $(left) : 330 )) python3 -m experiments.bench --what env \
-  --batch-sizes 1,16,256,1024,4096 --iters 3 --out "$R/bench_env.jsonl"
+# A. simulator benchmark, alone on the GPU (three batch sizes when the deadline is short).
+bench_batches=1,16,256,1024,4096 bench_iters=3 bench_t=330
+if [ "$DEADLINE_S" -lt 1500 ]; then bench_batches=1,256,4096 bench_iters=2 bench_t=200; fi
+job bench_env $(( $(left) < bench_t ? $(left) : bench_t )) python3 -m experiments.bench \
+  --what env --batch-sizes $bench_batches --iters $bench_iters --out "$R/bench_env.jsonl"
 
 # B. demos -> BC (both methods) -> HCLM, one chain per task.
 chain() {

@@ -174,6 +174,36 @@ def test_pick_pixel_and_place_action():
     assert np.linalg.norm(landed - np.asarray(target_xy)) < 0.0025
 
 
+
+def test_pick_is_clear_only_when_no_other_object_is_in_the_cups_way():
+    """A block (3) with a taller cube (7) lying on part of it: the pick pixel of the block's
+    visible sliver next to the cube is not clear, nor is one beside a level neighbour; one
+    with only lower things (table, a lower object) around it is."""
+    seg = jnp.full(ws.IMAGE_SHAPE, -1, jnp.int32).at[100:113, 40:53].set(3)
+    height = jnp.zeros(ws.IMAGE_SHAPE, jnp.float32).at[100:113, 40:53].set(0.04)
+    pix, _ = C.pick_pixel(seg, 3)
+    assert bool(C.pick_is_clear(seg, height, 3, pix))  # a lone block on the table
+    lower = seg.at[113:118, 40:53].set(5)
+    assert bool(C.pick_is_clear(lower, height.at[113:118, 40:53].set(0.02), 3, pix))
+    covered = seg.at[100:110, 40:53].set(7)  # cube on the block's upper rows: 3 rows visible
+    covered_h = height.at[100:110, 40:53].set(0.08)
+    sliver, n = C.pick_pixel(covered, 3)
+    assert int(n) == 3 * 13
+    assert not bool(C.pick_is_clear(covered, covered_h, 3, sliver))
+    level = seg.at[100:113, 53:58].set(6)  # a neighbour of the same height right beside it
+    edge = jnp.array([106, 50], jnp.int32)
+    assert not bool(C.pick_is_clear(level, height.at[100:113, 53:58].set(0.04), 3, edge))
+    # The batched form agrees with the single ones.
+    pixels, counts, clear = C.pick_pixels(covered, covered_h, [3, 7])
+    np.testing.assert_array_equal(np.asarray(pixels[0]), np.asarray(sliver))
+    assert [int(c) for c in counts] == [39, 130]
+    assert [bool(c) for c in clear] == [False, True]
+    # Oracles take the clear candidates when there are any, else every visible one.
+    pick = lambda cand, ok: [bool(x) for x in C.prefer_clear(jnp.array(cand), jnp.array(ok))]  # noqa: E731
+    assert pick([True, True, False], [False, True, True]) == [False, True, False]
+    assert pick([True, False, True], [False, False, False]) == [True, False, True]
+    assert pick([False, False], [True, True]) == [False, False]
+
 # -- progress from constructed poses (no physics) ------------------------------------------------
 
 def _fake_pstate(scene, poses):

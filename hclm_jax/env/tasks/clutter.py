@@ -281,6 +281,58 @@ def pick_pixel(segmentation, obj, max_depth: int = 24):
     return pix, jnp.sum(mask).astype(jnp.int32)
 
 
+# Half side (px) of the square around a pick pixel that the cup may touch (ours): 3 px = 9.4 mm
+# between pixel centres, more than the half side (7.5 mm) of the 1.5 cm square cup, which the pick
+# always lowers at yaw 0 (axis-aligned with the pixel grid).
+CUP_CLEAR_HALF_PX = 3
+# Another object counts as in the cup's way when its top inside that square is above the pick
+# pixel's height minus this (m): higher, level or nearly level with the target's top (ours).
+CUP_CLEAR_MARGIN = 0.005
+
+
+def pick_is_clear(segmentation, height, obj, pix, half: int = CUP_CLEAR_HALF_PX,
+                  margin: float = CUP_CLEAR_MARGIN) -> jax.Array:
+    """True if the cup, lowered at ``pix``, touches ``obj`` before anything else: no pixel of
+    another object within ``half`` px (chessboard) of ``pix`` is higher than the height at ``pix``
+    minus ``margin``. Without this check an oracle aiming at a target's visible sliver next to
+    a clutter cube lying on it lifts the cube instead (ours; Ravens' clean scenes never need it).
+
+    Args:
+      segmentation: [H, W] int32 object index per pixel (-1: table).
+      height: [H, W] float heights (m).
+      obj: scalar int, the object to pick; pix: int32 [2] (row, column).
+    Returns:
+      bool [].
+    """
+    win = 2 * half + 1
+    seg = jax.lax.dynamic_slice(jnp.pad(segmentation, half, constant_values=-1), pix, (win, win))
+    hgt = jax.lax.dynamic_slice(jnp.pad(height.astype(jnp.float32), half), pix, (win, win))
+    top = height[pix[0], pix[1]].astype(jnp.float32)
+    return ~jnp.any((seg != obj) & (seg >= 0) & (hgt > top - margin))
+
+
+def prefer_clear(candidates, clear) -> jax.Array:
+    """The candidates with a clear pick (``pick_is_clear``) if there is any, else all of them:
+    bool [M]. An oracle then never aims past a clutter cube while another target is free to
+    pick, and still acts (as Ravens' would) on a visible one when none is."""
+    ok = candidates & clear
+    return jnp.where(jnp.any(ok), ok, candidates)
+
+
+def pick_pixels(segmentation, height, objects):
+    """``pick_pixel`` and ``pick_is_clear`` of several objects at once.
+
+    Args:
+      segmentation: [H, W] int32; height: [H, W] float; objects: [M] object indices.
+    Returns:
+      (pixels int32 [M, 2], visible pixel counts int32 [M], clear bool [M]).
+    """
+    objects = jnp.asarray(np.asarray(objects, np.int32))
+    pix, n_vis = jax.vmap(lambda o: pick_pixel(segmentation, o))(objects)
+    clear = jax.vmap(lambda o, p: pick_is_clear(segmentation, height, o, p))(objects, pix)
+    return pix, n_vis, clear
+
+
 def place_action(pick_pix, obj_xy, obj_yaw, target_xy, target_yaw, symmetry: float = 2.0 * math.pi):
     """Place pixel and rotation bin that bring an object, held at ``pick_pix``, onto a target.
 

@@ -296,11 +296,11 @@ class PackingBoxes(Task):
         cfg = self.config
         xy, yaw, _ = C.object_xy_yaw(scene, pstate, self.boxes)
         packed = self.fractions(scene, pstate, goal) > cfg.done_fraction
-        n_vis = C.visible_pixels(obs.segmentation, self.boxes)
-        cand = goal["active"] & ~packed & (n_vis >= cfg.min_visible_pixels)
+        pix, n_vis, clear = C.pick_pixels(obs.segmentation, obs.height, self.boxes)
+        cand = C.prefer_clear(goal["active"] & ~packed & (n_vis >= cfg.min_visible_pixels), clear)
         dist = jnp.linalg.norm(xy - goal["target_xy"], axis=-1)
         i = jnp.argmax(jnp.where(cand, dist, -jnp.inf))
-        p0, _ = C.pick_pixel(obs.segmentation, jnp.asarray(self.boxes)[i])
+        p0 = pix[i]
         p1, rot, inside = C.place_action(p0, xy[i], yaw[i], goal["target_xy"][i], goal["zone_yaw"], math.pi)
         return OracleAction(p0=p0, p1=p1, rot=rot, valid=jnp.any(cand) & inside)
 

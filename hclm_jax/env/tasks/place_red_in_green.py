@@ -180,11 +180,11 @@ class PlaceRedInGreen(Task):
         d = jnp.where(free[None, :], d, jnp.inf)
         nearest = jnp.argmin(d, axis=1)
         dist = jnp.min(d, axis=1)
-        visible = C.visible_pixels(obs.segmentation, self.red) >= self.config.min_visible_pixels
-        cand = goal["red_active"] & ~matched & visible & jnp.isfinite(dist)
+        pix, n_vis, clear = C.pick_pixels(obs.segmentation, obs.height, self.red)
+        visible = n_vis >= self.config.min_visible_pixels
+        cand = C.prefer_clear(goal["red_active"] & ~matched & visible & jnp.isfinite(dist), clear)
         i = jnp.argmax(jnp.where(cand, dist, -1.0))
-        obj = jnp.asarray(self.red)[i]
-        p0, _ = C.pick_pixel(obs.segmentation, obj)
+        p0 = pix[i]
         _, yaw, _ = C.object_xy_yaw(scene, pstate, self.red)
         p1, rot, inside = C.place_action(p0, xy[i], yaw[i], goal["bowl_xy"][nearest[i]], yaw[i])
         return OracleAction(p0=p0, p1=p1, rot=rot, valid=jnp.any(cand) & inside)

@@ -21,7 +21,8 @@ never takes a reward back. Blocks are matched to the slots of their row one to o
 all row permutations, at most 3! = 6).
 
 The oracle (Ravens' discrete oracle): in the lowest incomplete row, of the row's blocks not yet
-on a slot, take the visible one farthest from its nearest free slot, pick it at its visible
+on a slot, take the visible one farthest from its nearest free slot (of those with a clear pick
+if any, ``clutter.prefer_clear``: no clutter cube in the cup's way), pick it at its visible
 pixel farthest from the mask border and place it on that slot turned to the base's yaw modulo
 90 deg. The place z comes from the heightmap (the place descent stops when the held block
 touches), so only xy is aimed.
@@ -306,14 +307,15 @@ class SlotStackTask(Task):
         taken = jnp.any(m, axis=0)
         free = (slot_row == row) & ~taken  # [S]
         allowed_now = jnp.any(jnp.asarray(self.allowed) & (slot_row == row)[None, :], axis=1)
-        n_vis = C.visible_pixels(obs.segmentation, self.blocks)
-        cand = allowed_now & ~on_done & (n_vis >= self.min_visible_pixels) & jnp.any(free)
+        pix, n_vis, clear = C.pick_pixels(obs.segmentation, obs.height, self.blocks)
+        cand = C.prefer_clear(allowed_now & ~on_done & (n_vis >= self.min_visible_pixels)
+                              & jnp.any(free), clear)
         dist = jnp.linalg.norm(xyz[:, None, :] - goal["slots"][None, :, :], axis=-1)
         dist = jnp.where(free[None, :], dist, jnp.inf)
         nearest = jnp.argmin(dist, axis=1)
         i = jnp.argmax(jnp.where(cand, jnp.min(dist, axis=1), -jnp.inf))
         j = nearest[i]
-        p0, _ = C.pick_pixel(obs.segmentation, jnp.asarray(self.blocks)[i])
+        p0 = pix[i]
         p1, rot, inside = C.place_action(p0, xyz[i, :2], yaw[i], goal["slots"][j, :2], goal["yaw"],
                                          math.pi / 2)
         return OracleAction(p0=p0, p1=p1, rot=rot, valid=jnp.any(cand) & inside)
