@@ -93,6 +93,19 @@ def test_keep_best_and_latest(tmp_path):
     assert mgr.steps() == [2, 4, 5]
 
 
+
+def test_relative_directory_saves_and_restores(tmp_path, monkeypatch):
+    """A run directory given relative to the working directory (the CLI default runs/TASK-METHOD):
+    orbax itself refuses relative paths."""
+    monkeypatch.chdir(tmp_path)
+    tree = {"w": jnp.arange(3.0)}
+    mgr = CheckpointManager("runs/task-method/checkpoints", {"a": 1})
+    mgr.save(5, tree, {"eval/success_rate": 1.0})
+    assert (tmp_path / "runs/task-method/checkpoints").is_dir()
+    restored, meta = CheckpointManager("runs/task-method/checkpoints").restore(tree, "best")
+    assert meta["step"] == 5
+    np.testing.assert_array_equal(restored["w"], np.arange(3.0))
+
 def test_missing_corrupt_and_mismatched_checkpoints_fail_clearly(tmp_path):
     tree = {"w": jnp.arange(4.0)}
     with pytest.raises(CheckpointError, match="no checkpoint directory"):

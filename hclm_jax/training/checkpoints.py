@@ -179,7 +179,9 @@ class CheckpointManager:
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
         if not isinstance(keep_latest, int) or keep_latest < 1:
             raise ValueError(f"keep_latest must be a positive int, got {keep_latest!r}")
-        self.root = Path(directory)
+        # Absolute: orbax refuses relative paths (a run directory such as runs/TASK-METHOD is
+        # relative to where the user started the command).
+        self.root = Path(directory).absolute()
         self.metric, self.mode, self.keep_latest = metric, mode, keep_latest
         cfg_path = self.root / CONFIG_FILE
         if config is None:
