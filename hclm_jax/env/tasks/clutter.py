@@ -16,9 +16,10 @@ train: every cube hits the one below at about the speed of the first impact, how
 column (a column of 16 does not hit at the speed of a 0.7 m fall).
 
 Shared helpers (used by the task modules of both developers): layout writing
-(``place_objects``), angle differences with a symmetry, visibility of objects in the
-segmentation, the oracle's pick pixel (Ravens: the visible pixel farthest from the mask border)
-and its place pixel for a target pose (``place_action``).
+(``place_objects``), angle differences with a symmetry, the oracle's pick pixel (Ravens: the
+visible pixel farthest from the mask border) with the object's visible pixel count and whether
+the cup's way is clear (``pick_pixels``), and its place pixel for a target pose
+(``place_action``).
 """
 from __future__ import annotations
 
@@ -238,12 +239,6 @@ def rot2(theta):
 
 
 # -- oracle helpers -----------------------------------------------------------------------------
-
-def visible_pixels(segmentation, objects) -> jax.Array:
-    """Number of visible pixels of each object: [M] int32 (segmentation [H, W])."""
-    objects = jnp.asarray(np.asarray(objects, np.int32))
-    return jnp.sum(segmentation[None] == objects[:, None, None], axis=(1, 2)).astype(jnp.int32)
-
 
 def pick_pixel(segmentation, obj, max_depth: int = 24):
     """Ravens' oracle pick pixel: the visible pixel of ``obj`` farthest from its mask's border.
