@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     from hclm_jax import runtime
 
     runtime.enable_compilation_cache()
-    from hclm_jax.training import bc_train, checkpoints, hrl_train, seeds
+    from hclm_jax.training import bc_train, checkpoints, hrl_train, presets, seeds
 
     if hrl_train.is_hclm_checkpoint(args.checkpoint):
         return _evaluate_hclm(args)
@@ -96,6 +96,10 @@ def main(argv=None) -> int:
         out = bc_train.summarize_episodes(res.success, res.length,
                                           {"env_steps_per_s": res.env_steps / max(res.wall_s, 1e-9)})
     result = {"task": args.task, "trained_on": config.task, "method": config.method,
+              "preset": config.preset, "scale": presets.scale_of(config.preset),
+              "pick_place_option_kind": "bc",
+              "clip_weights_used": bool(config.method == "two-stream"
+                                        and config.network.two_stream.use_clip),
               "policy": args.policy, "n_additional": args.n_additional,
               "checkpoint": str(args.checkpoint), "step": step, "split": args.split,
               **out, "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}

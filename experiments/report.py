@@ -12,7 +12,12 @@ to ``--out``) four tables:
   cluttered task;
 - pick&place options by BC on the clean tasks (Transporter paper, 100 demos);
 - oracle success per task (Ravens' oracles);
-- simulator throughput (``--what env`` rows).
+- simulator throughput (``--what env`` rows);
+
+and, in their own section, every run at CPU scale (``--preset cpu``), smoke scale (``small``) or
+without a preset label: these are never put beside the paper's numbers. Every row names the
+preset, the pick&place option (a BC checkpoint or the scripted oracle) and whether CLIP weights
+were used.
 
 Only measured numbers appear in our columns; a dash where nothing was measured. Exit code 1 if
 nothing was found.
@@ -69,9 +74,27 @@ def _load_json(path: Path):
         return None
 
 
+def _option_kind(d: dict) -> str:
+    """``oracle`` / ``bc`` / ``-`` (BC runs, which are the option) of a results dict."""
+    opt = d.get("pick_place_option_kind") or d.get("pick_place_option")
+    if not opt:
+        return "-"
+    return "oracle" if str(opt).startswith("oracle") else "bc"
+
+
+def _labels(d: dict) -> dict:
+    """Preset / scale / option / CLIP labels of a results or evaluate dict; results written
+    before the labels existed are ``unlabelled`` (never shown as paper scale)."""
+    preset = d.get("preset") or (d.get("config") or {}).get("preset") or "unlabelled"
+    return {"preset": preset, "scale": d.get("scale") or ("unlabelled" if preset == "unlabelled"
+                                                           else "custom"),
+            "option_kind": _option_kind(d), "clip": d.get("clip_weights_used")}
+
+
 def collect_runs(roots) -> list[dict]:
     """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
-    "episodes", "device", "wall_s", "path", "option"} of every results/evaluate JSON found."""
+    "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip"}
+    of every results/evaluate JSON found."""
     out = []
     for root in roots:
         for path in sorted(Path(root).rglob("*.json")):
@@ -86,7 +109,7 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "option": d.get("pick_place_option"),
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
-                            "clip": d.get("clip_weights_used")})
+                            **_labels(d)})
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
@@ -95,7 +118,7 @@ def collect_runs(roots) -> list[dict]:
                 out.append({"kind": "evaluate", "method": method, "task": d["task"],
                             "success": d["success_rate"], "length": d.get("mean_length"),
                             "episodes": d.get("episodes"), "device": d.get("device"),
-                            "wall_s": d.get("wall_time_s"), "path": str(path)})
+                            "wall_s": d.get("wall_time_s"), "path": str(path), **_labels(d)})
     return out
 
 
@@ -120,6 +143,12 @@ def _num(x, fmt="{:.2f}") -> str:
     return "-" if x is None else fmt.format(x)
 
 
+def _note(r, prefix: str = "") -> str:
+    """Episodes, device, run path and a time-budget cut, for a table's last column."""
+    note = f"{r['episodes']}, {r['device']}, {prefix}`{r['path']}`"
+    return note + (" (training cut by its time budget)" if r.get("stopped_by_time_budget") else "")
+
+
 def table_cluttered(runs) -> list[str]:
     lines = ["## HCLM and baselines on ClutteredRavens (paper Table II)", "",
              "Success % / mean episode length; paper = PyBullet (HCLM paper), ours = MuJoCo-MJX "
@@ -133,9 +162,7 @@ def table_cluttered(runs) -> list[str]:
             if not mine:
                 lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | - | |")
             for r in mine:
-                note = f"{r['episodes']}, {r['device']}, `{r['path']}`"
-                if r.get("stopped_by_time_budget"):
-                    note += " (training cut by its time budget)"
+                note = _note(r, f"option {r['option_kind']}, CLIP {_clip(r)}, ")
                 lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | "
                              f"{_pct(r['success'])} / {_num(r['length'])} | {note} |")
     return lines
@@ -166,9 +193,7 @@ def table_bc(runs) -> list[str]:
         if r["kind"] != "train" or r["method"] not in ("transporter", "two-stream"):
             continue
         paper = TRANSPORTER_100_DEMOS.get(r["task"])
-        note = f"{r['episodes']}, {r['device']}, `{r['path']}`"
-        if r.get("stopped_by_time_budget"):
-            note += " (training cut by its time budget)"
+        note = _note(r)
         lines.append(f"| {r['task']} | {r['method']} | {_num(paper, '{:g}')} | "
                      f"{_pct(r['success'])} | {note} |")
     return lines
@@ -202,11 +227,36 @@ def table_env(bench) -> list[str]:
     return lines
 
 
+def _clip(r) -> str:
+    return "-" if r.get("clip") is None else ("yes" if r["clip"] else "no")
+
+
+def table_small_scale(runs) -> list[str]:
+    """Every run that is not paper scale, in one table without the paper's numbers."""
+    lines = ["## Runs below paper scale (CPU `cpu` preset, smoke runs, unlabelled)", "",
+             "Not comparable with the paper's numbers: smaller networks at half resolution "
+             "(`cpu`), or smoke runs (`small`) that learn nothing. Option: the pick&place option "
+             "(bc = a trained BC checkpoint, oracle = the task's scripted oracle, - = the row is "
+             "itself a BC run).", "",
+             "| task | method | preset | option | CLIP | success % | mean length | episodes, "
+             "device, run |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = sorted((r for r in runs if r.get("scale") != "paper"),
+                  key=lambda r: (r["task"], str(r["method"]), r["path"]))
+    for r in rows:
+        note = _note(r)
+        lines.append(f"| {r['task']} | {r['method']} | {r['preset']} | {r['option_kind']} | "
+                     f"{_clip(r)} | {_pct(r['success'])} | {_num(r['length'])} | {note} |")
+    return lines
+
+
 def render(runs, bench) -> str:
     parts = [["# hclm-jax: measured results beside the paper's", ""]]
-    parts.append(table_cluttered(runs))
-    parts.append(table_ablations(runs))
-    parts.append(table_bc(runs))
+    paper = [r for r in runs if r.get("scale") == "paper"]
+    parts.append(table_cluttered(paper))
+    parts.append(table_ablations(paper))
+    parts.append(table_bc(paper))
+    if len(paper) < len(runs):
+        parts.append(table_small_scale(runs))
     if any(r.get("what") == "oracle" for r in bench):
         parts.append(table_oracle(bench))
     if any(r.get("what") == "env" for r in bench):

@@ -42,8 +42,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--method", default=None,
                    help="method: " + ", ".join(methods) + " (default: hclm for cluttered tasks, "
                         "two-stream for clean ones)")
-    p.add_argument("--preset", default="default", choices=("small", "default"),
-                   help="small: CPU smoke run; default: one GPU (see bc_train.preset_config)")
+    p.add_argument("--preset", default="default", choices=("small", "cpu", "default"),
+                   help="small: CPU smoke run (minutes, learns nothing); cpu: a real run sized for "
+                        "a 2-core CPU (half resolution, width 16); default: the paper's sizes, "
+                        "one GPU (see bc_train.preset_config, hrl_train.preset_config)")
     p.add_argument("--demos", type=positive_int, default=None, help="demo episodes (default: preset's)")
     p.add_argument("--steps", type=positive_int, default=None, help="BC updates (default: preset's)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="transitions per update")
@@ -52,6 +54,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--test-episodes", type=non_negative_int, default=None, help="test episodes (default 100)")
     p.add_argument("--rollout-batch-size", type=positive_int, default=None, help="episodes run at once")
     p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
+    p.add_argument("--learning-rate", type=positive_float, default=None,
+                   help="Adam step size of BC (bc.learning_rate) or of DLAN (hrl.learning_rate); "
+                        "default: the preset's")
     p.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-METHOD)")
     p.add_argument("--data-dir", default="data/demos", help="where demo datasets live")
     p.add_argument("--clip-weights", default=None, help="CLIP RN50 .npz for --method two-stream or hclm")
@@ -112,6 +117,8 @@ def _bc_config(args):
                      rollout_batch_size=args.rollout_batch_size, seed=args.seed,
                      eval_every=args.eval_every, time_budget_s=_budget_s(args))
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
+    if args.learning_rate is not None:
+        cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
     # Keep chunking valid for any --steps/--eval-every: chunks divide both.
     log_every = math.gcd(math.gcd(cfg.log_every, cfg.steps), cfg.eval_every)
     eval_every = min(cfg.eval_every, cfg.steps)
@@ -135,6 +142,7 @@ def run_bc(args) -> int:
                                               "clip_weights_used", "device",
                                               "wall_time_s")}, indent=1))
     print(f"wrote {run_dir / 'results.json'}")
+    print(results["summary"])
     return 0
 
 
@@ -152,7 +160,8 @@ def run_hrl(args) -> int:
         cfg = hrl_train.preset_config(args.preset, None, args.clip_weights, progress=progress,
                                       seed=args.seed, time_budget_s=_budget_s(args))
         cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
-                                 validation_episodes=args.eval_episodes, **ablation)
+                                 validation_episodes=args.eval_episodes,
+                                 learning_rate=args.learning_rate, **ablation)
         cfg = hrl_train.as_method(cfg, args.method)
         results = hrl_train.run_hclm(args.task, cfg, run_dir, pick_place_policy="oracle",
                                      resume=args.resume)
@@ -163,7 +172,8 @@ def run_hrl(args) -> int:
             seed=args.seed, epochs=args.epochs, test_episodes=args.test_episodes,
             time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args), **ablation,
             pick_place_checkpoint=args.option_checkpoint,
-            validation_episodes=args.eval_episodes, method=args.method)
+            validation_episodes=args.eval_episodes, learning_rate=args.learning_rate,
+            method=args.method)
     print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
                                                   "test_mean_episode_length", "test_episodes",
                                                   "best_epoch", "epochs", "stopped_by_time_budget",
@@ -171,6 +181,7 @@ def run_hrl(args) -> int:
                                                   "pick_place_option", "device", "wall_time_s")},
                      indent=1))
     print(f"wrote {run_dir / 'results.json'}")
+    print(results["summary"])
     return 0
 
 

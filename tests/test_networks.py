@@ -12,7 +12,8 @@ from hclm_jax.algorithms import bc
 from hclm_jax.networks import clip_rn50, two_stream
 from hclm_jax.networks.resnet import ResNet43_8s, ResNet43Config
 from hclm_jax.networks.transporter import (PickNet, PlaceNet, TransporterConfig,
-                                           cross_correlate, init_variables)
+                                           cross_correlate, cross_correlate_fft, init_variables,
+                                           pool, pooled_pixel)
 from hclm_jax.networks.two_stream import TwoStreamConfig
 
 TINY_CLIP = dict(clip_width=8, clip_layers=(1, 2, 1, 1))
@@ -65,6 +66,45 @@ def test_cross_correlation_equals_brute_force():
                         # Query centre (s // 2, s // 2) sits on key pixel (u + pad, v + pad).
                         ref[ri, u, v] += key[u + pad - s // 2 + i, v + pad - s // 2 + j] @ query[ri, i, j]
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_fft_correlation_equals_the_convolution():
+    """``correlation="fft"`` computes the same sum: brute-force-checked convolution at the
+    cpu preset's sizes (key 192 x 112 x 3, 36 crops of 32 x 32), pad exactly crop / 2."""
+    rng = np.random.default_rng(1)
+    key = jnp.asarray(rng.normal(size=(160 + 32, 80 + 32, 3)), jnp.float32)
+    query = jnp.asarray(rng.normal(size=(36, 32, 32, 3)), jnp.float32)
+    conv = np.asarray(cross_correlate(key, query, (160, 80), 0))
+    fft = np.asarray(cross_correlate_fft(key, query, (160, 80), 0))
+    assert fft.shape == (36, 160, 80)
+    np.testing.assert_allclose(fft, conv, atol=1e-5 * np.abs(conv).max())
+    # A wider pad (offset > 0) too, on small sizes.
+    key = jnp.asarray(rng.normal(size=(5 + 10, 4 + 10, 2)), jnp.float32)
+    query = jnp.asarray(rng.normal(size=(3, 4, 4, 2)), jnp.float32)
+    np.testing.assert_allclose(cross_correlate_fft(key, query, (5, 4), 3),
+                               cross_correlate(key, query, (5, 4), 3), atol=1e-4)
+
+
+def test_downsampled_heads_keep_the_heightmap_interface():
+    """``downsample=2``: the nets run at half resolution, logits come back at [H, W]; pooling
+    averages 2 x 2 blocks and a heightmap pixel maps to its centre in the pooled image."""
+    cfg = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(16, 8),
+                            place_rotations=4, crop_size=4, pad=2, downsample=2,
+                            correlation="fft")
+    assert cfg.net_shape == (8, 4)
+    x = jax.random.normal(jax.random.key(1), (2, 16, 8, 6))
+    pick_net, place_net = PickNet(cfg), PlaceNet(cfg)
+    logits = jax.jit(pick_net.apply)(fast_init(pick_net, x), x)
+    assert logits.shape == (2, 1, 16, 8) and bool(jnp.all(jnp.isfinite(logits)))
+    pick = jnp.array([[0, 0], [15, 7]])
+    logits = jax.jit(place_net.apply)(fast_init(place_net, x, pick), x, pick)
+    assert logits.shape == (2, 4, 16, 8) and bool(jnp.all(jnp.isfinite(logits)))
+    np.testing.assert_allclose(pool(x, 2)[0, 0, 0], x[0, :2, :2].mean(axis=(0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(pooled_pixel(jnp.array([0, 3]), 2), [-0.25, 1.25])
+    with pytest.raises(ValueError, match="downsample"):
+        TransporterConfig(image_shape=(16, 8), downsample=3)
+    with pytest.raises(ValueError, match="correlation"):
+        TransporterConfig(correlation="fast")
 
 
 # ---------------------------------------------------------------------------- head shapes

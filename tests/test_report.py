@@ -16,18 +16,29 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     _write(runs / "cluttered-block-insertion-hclm" / "results.json",
            {"task": "cluttered-block-insertion", "method": "hclm", "test_success_rate": 0.61,
             "test_mean_episode_length": 4.25, "test_episodes": 100, "device": "gpu: H100",
-            "wall_time_s": 600.0, "stopped_by_time_budget": True})
+            "wall_time_s": 600.0, "stopped_by_time_budget": True, "preset": "default",
+            "scale": "paper", "pick_place_option": "bc two-stream runs/x (step 5)"})
+    # A CPU-scale HCLM run with the oracle option: its own table, never beside the paper's.
+    _write(runs / "cpu-hclm" / "results.json",
+           {"task": "cluttered-block-insertion", "method": "hclm", "test_success_rate": 0.77,
+            "test_mean_episode_length": 2.5, "test_episodes": 100, "device": "cpu: cpu (x1)",
+            "preset": "cpu", "scale": "cpu", "pick_place_option": "oracle (task's oracle)",
+            "clip_weights_used": False})
     _write(runs / "block-insertion-two-stream" / "results.json",
            {"task": "block-insertion", "method": "two-stream", "test_success_rate": 0.93,
-            "test_mean_episode_length": 1.1, "test_episodes": 100, "device": "gpu: H100"})
+            "test_mean_episode_length": 1.1, "test_episodes": 100, "device": "gpu: H100",
+            "preset": "default", "scale": "paper", "clip_weights_used": True})
     _write(runs / "pponly.json",
            {"task": "cluttered-block-insertion", "trained_on": "block-insertion",
             "method": "two-stream", "success_rate": 0.4, "mean_length": 5.5, "episodes": 100,
-            "device": "gpu: H100"})
+            "device": "gpu: H100", "preset": "default", "scale": "paper"})
     _write(runs / "abl" / "results.json",
            {"task": "cluttered-stack-block-pyramid", "method": "hclm-no-tsus",
             "test_success_rate": 0.3, "test_mean_episode_length": 15.0, "test_episodes": 50,
-            "device": "gpu: H100"})
+            "device": "gpu: H100", "preset": "default", "scale": "paper"})
+    _write(runs / "old" / "results.json",  # written before results carried a preset
+           {"task": "block-insertion", "method": "transporter", "test_success_rate": 0.5,
+            "test_mean_episode_length": 2.0, "test_episodes": 2, "device": "cpu"})
     _write(runs / "unrelated.json", {"hello": 1})
     bench = tmp_path / "bench.jsonl"
     bench.write_text(json.dumps({"what": "oracle", "task": "block-insertion", "success_rate": 1.0,
@@ -46,7 +57,16 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     # Paper and ours side by side in one row; the time-budget cut is said.
     hclm = [l for l in lines if l.startswith("| cluttered-block-insertion | HCLM |")]
     assert len(hclm) == 1 and "97 / 3.28" in hclm[0] and "61 / 4.25" in hclm[0]
-    assert "time budget" in hclm[0]
+    assert "time budget" in hclm[0] and "option bc" in hclm[0]
+    # CPU-scale and unlabelled rows: only in their own table, with preset, option and CLIP.
+    paper_part, small_part = text.split("## Runs below paper scale")
+    assert "77 / 2.50" not in paper_part and "cpu-hclm" not in paper_part
+    assert "`" + str(runs / "old") not in paper_part
+    cpu = [l for l in small_part.splitlines() if "cpu-hclm" in l]
+    assert len(cpu) == 1 and cpu[0].startswith(
+        "| cluttered-block-insertion | hclm | cpu | oracle | no | 77 | 2.50 |")
+    old = [l for l in small_part.splitlines() if "`" in l and "old" in l]
+    assert len(old) == 1 and "| unlabelled |" in old[0]
     pp = [l for l in lines if l.startswith("| cluttered-block-insertion | Pick&Place-only |")]
     assert len(pp) == 1 and "54 / 4.73" in pp[0] and "40 / 5.50" in pp[0]
     # Nothing measured: a dash, never a number of ours.

@@ -4,9 +4,14 @@ Zeng et al., Transporter Networks (CoRL 2020), and HCLM section IV-C (two-stream
 Both heads read Ravens' 6-channel input x [B, H, W, 6] (``workspace.network_input``) and return
 logits over pixels x rotations, [B, R, H, W] (softmax over all R*H*W entries: ``algorithms.bc``).
 
-- Pick (``PickNet``): the input is padded to a square (320 x 320 for the 320 x 160 heightmap),
-  rotated to ``pick_rotations`` angles about the square's centre (Ravens: 1, no rotation), run
-  through one FCN with 1 output channel, rotated back and cropped to [B, R, H, W].
+- Pick (``PickNet``): one FCN with 1 output channel on the input (Ravens' 1 pick rotation);
+  with ``pick_rotations`` > 1 the input is first padded to a square (320 x 320 for the
+  320 x 160 heightmap), rotated to the angles about the square's centre, and the maps are
+  rotated back and cropped to [B, R, H, W]. (Ravens pads to the square even without
+  rotations; that only doubles the cost, so we don't.)
+- Resolution (``downsample``, ours): both heads may run on the input average-pooled by an
+  integer factor; their logits are bilinearly resized back to the heightmap's [H, W], so the
+  interface (pixels, labels, losses) does not change.
 - Place (``PlaceNet``): a key FCN on the input padded by ``pad`` (32) on every side gives
   [B, H + 2 pad, W + 2 pad, K]; a query FCN on ``crop_size`` x ``crop_size`` (64) crops centred
   on the pick pixel, of the input rotated by each of ``place_rotations`` (36) angles about that
@@ -44,6 +49,7 @@ from hclm_jax.networks.resnet import ResNet43_8s, ResNet43Config
 from hclm_jax.networks.two_stream import TwoStreamConfig, TwoStreamFCN
 
 BACKBONES = ("resnet43", "two_stream")
+CORRELATIONS = ("conv", "fft")
 # Normalised [R, G, B, h, h, h] of raw colour 0 at height 0 (NumPy: no JAX work on import).
 OUTSIDE_VALUE = (tuple(float(a) for a in workspace.normalize_color(np.zeros(3, np.uint8)))
                  + (float(workspace.normalize_height(np.zeros((), np.float32))),) * 3)
@@ -64,6 +70,16 @@ class TransporterConfig:
       pad: padding of the key image; Ravens crop_size / 2 = 32; at least crop_size / 2.
       feature_dim: channels K of the key/query features; Ravens 3.
       rotation_order: interpolation of rotations, 1 bilinear (ours), 0 nearest (Ravens).
+      correlation: how the transport cross-correlation is computed: "conv" (a VALID
+        convolution with the query as kernel, as Ravens) or "fft" (the same sum by real FFTs
+        of the padded key and query, ``cross_correlate_fft``; equal to float32 rounding and
+        about 100x fewer FLOPs at crop 32, which is what makes a 2-core CPU preset possible:
+        docs/design-notes.md). Ours.
+      downsample: the networks run at ``image_shape / downsample``: the input is average-pooled
+        by ``downsample`` x ``downsample``, and the logits are bilinearly resized back to
+        ``image_shape`` (so labels, actions and losses stay in heightmap pixels). ``crop_size``
+        and ``pad`` count pixels of the pooled image. Ravens / paper: 1; the ``cpu`` preset: 2
+        (6.25 mm pixels, the crop of 32 then covers Ravens' 64 x 3.125 mm). Ours.
     """
 
     backbone: str = "resnet43"
@@ -76,8 +92,22 @@ class TransporterConfig:
     pad: int = 32
     feature_dim: int = 3
     rotation_order: int = 1
+    correlation: str = "conv"
+    downsample: int = 1
+
+    @property
+    def net_shape(self) -> tuple[int, int]:
+        """(H, W) the FCNs run at: ``image_shape`` divided by ``downsample``."""
+        return (self.image_shape[0] // self.downsample, self.image_shape[1] // self.downsample)
 
     def __post_init__(self):
+        if (not isinstance(self.downsample, int) or self.downsample < 1
+                or self.image_shape[0] % self.downsample or self.image_shape[1] % self.downsample):
+            raise ValueError(f"TransporterConfig.downsample must be a positive int dividing "
+                             f"image_shape {tuple(self.image_shape)}, got {self.downsample!r}")
+        if self.correlation not in CORRELATIONS:
+            raise ValueError(f"TransporterConfig.correlation must be one of {CORRELATIONS}, got "
+                             f"{self.correlation!r}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if len(self.image_shape) != 2 or min(self.image_shape) < 1:
@@ -121,6 +151,47 @@ def cross_correlate(key: jax.Array, query: jax.Array, out_hw, offset: int) -> ja
     return jnp.transpose(out, (2, 0, 1))
 
 
+def cross_correlate_fft(key: jax.Array, query: jax.Array, out_hw, offset: int) -> jax.Array:
+    """``cross_correlate`` by FFT: same arguments and result (to float32 rounding).
+
+    With the query zero-padded to the key's size P x Q, the circular cross-correlation
+    ``c[m, n] = sum key[(m + i) mod P, (n + j) mod Q] q[i, j]`` is ``irfft2(rfft2(key) *
+    conj(rfft2(q)))``; for the rows m = u + offset kept here, m + i <= H + pad + S / 2 - 2 < P
+    (pad >= S / 2), so nothing wraps and it equals the VALID correlation. Cost per sample:
+    O((K + R K + R) P Q log(P Q)) instead of R S^2 K H W multiply-adds.
+    """
+    p, q = key.shape[0], key.shape[1]
+    s = query.shape[1]
+    k_f = jnp.fft.rfft2(key.astype(jnp.float32), axes=(0, 1))  # [P, Q/2+1, K]
+    qp = jnp.pad(query.astype(jnp.float32), ((0, 0), (0, p - s), (0, q - s), (0, 0)))
+    q_f = jnp.fft.rfft2(qp, axes=(1, 2))  # [R, P, Q/2+1, K]
+    prod = jnp.sum(k_f[None] * jnp.conj(q_f), axis=-1)  # [R, P, Q/2+1]
+    out = jnp.fft.irfft2(prod, s=(p, q), axes=(1, 2))  # [R, P, Q]
+    return out[:, offset:offset + out_hw[0], offset:offset + out_hw[1]]
+
+
+def pool(x: jax.Array, factor: int) -> jax.Array:
+    """Average pooling of [B, H, W, C] by ``factor`` (dividing H and W): [B, H/f, W/f, C]."""
+    if factor == 1:
+        return x
+    b, h, w, c = x.shape
+    return x.reshape(b, h // factor, factor, w // factor, factor, c).mean(axis=(2, 4))
+
+
+def resize_logits(logits: jax.Array, hw) -> jax.Array:
+    """Bilinear resize (half-pixel centres) of logits [B, R, h, w] to [B, R, hw[0], hw[1]]."""
+    if tuple(logits.shape[2:]) == tuple(hw):
+        return logits
+    return jax.image.resize(logits, (*logits.shape[:2], *hw), "bilinear")
+
+
+def pooled_pixel(pixel: jax.Array, factor: int) -> jax.Array:
+    """Heightmap pixel (row, col) [..., 2] as a float position in the ``pool``-ed image (the
+    centre of full pixel r is at (r + 0.5) / f - 0.5 there)."""
+    pixel = jnp.asarray(pixel, jnp.float32)
+    return pixel if factor == 1 else (pixel + 0.5) / factor - 0.5
+
+
 def _square_padding(hw) -> tuple[tuple[int, int], tuple[int, int]]:
     side = max(hw)
     dh, dw = side - hw[0], side - hw[1]
@@ -136,26 +207,28 @@ class PickNet(nn.Module):
     def __call__(self, x):
         cfg = self.config
         fill = jnp.asarray(OUTSIDE_VALUE, x.dtype)
+        full_hw = x.shape[1:3]
+        x = pool(x, cfg.downsample)
         b, h, w, _ = x.shape
-        (top, _), (left, _) = padding = _square_padding((h, w))
-        xp = jax.vmap(lambda im: image_ops.pad(im, padding, fill))(x)  # [B, S, S, 6]
         fcn = make_fcn(cfg, 1, "add", "fcn")
         n_rot = cfg.pick_rotations
-        if n_rot == 1:
-            logits = fcn(xp)[None]  # [1, B, S, S, 1]
-        else:
-            angles = image_ops.rotation_angles(n_rot)
-            rot = jax.vmap(lambda im: image_ops.rotate_many(im, angles, None, cfg.rotation_order,
-                                                            fill))(xp)  # [B, R, S, S, 6]
-            s = xp.shape[1]
-            out = fcn(rot.reshape(b * n_rot, s, s, 6)).reshape(b, n_rot, s, s, 1)
-            # Rotate each map back by -angle (Ravens fills the outside with logit 0).
-            unrot = jax.vmap(jax.vmap(lambda m, a: image_ops.rotate(m, -a, None,
-                                                                    cfg.rotation_order, 0.0),
-                                      (0, 0)), (0, None))(out, angles)
-            logits = jnp.moveaxis(unrot, 1, 0)
+        if n_rot == 1:  # no rotation: no square padding needed
+            logits = fcn(x)[None, ..., 0]  # [1, B, H, W]
+            return resize_logits(jnp.moveaxis(logits, 0, 1).astype(jnp.float32), full_hw)
+        (top, _), (left, _) = padding = _square_padding((h, w))
+        xp = jax.vmap(lambda im: image_ops.pad(im, padding, fill))(x)  # [B, S, S, 6]
+        angles = image_ops.rotation_angles(n_rot)
+        rot = jax.vmap(lambda im: image_ops.rotate_many(im, angles, None, cfg.rotation_order,
+                                                        fill))(xp)  # [B, R, S, S, 6]
+        s = xp.shape[1]
+        out = fcn(rot.reshape(b * n_rot, s, s, 6)).reshape(b, n_rot, s, s, 1)
+        # Rotate each map back by -angle (Ravens fills the outside with logit 0).
+        unrot = jax.vmap(jax.vmap(lambda m, a: image_ops.rotate(m, -a, None,
+                                                                cfg.rotation_order, 0.0),
+                                  (0, 0)), (0, None))(out, angles)
+        logits = jnp.moveaxis(unrot, 1, 0)
         logits = logits[:, :, top:top + h, left:left + w, 0]  # [R, B, H, W]
-        return jnp.moveaxis(logits, 0, 1).astype(jnp.float32)
+        return resize_logits(jnp.moveaxis(logits, 0, 1).astype(jnp.float32), full_hw)
 
 
 class PlaceNet(nn.Module):
@@ -168,6 +241,9 @@ class PlaceNet(nn.Module):
     def __call__(self, x, pick_pixel):
         cfg = self.config
         fill = jnp.asarray(OUTSIDE_VALUE, x.dtype)
+        full_hw = x.shape[1:3]
+        x = pool(x, cfg.downsample)
+        pick_pixel = pooled_pixel(pick_pixel, cfg.downsample)
         b, h, w, c = x.shape
         s, n_rot = cfg.crop_size, cfg.place_rotations
         key_in = jax.vmap(lambda im: image_ops.pad(im, cfg.pad, fill))(x)
@@ -178,7 +254,9 @@ class PlaceNet(nn.Module):
         query = make_fcn(cfg, cfg.feature_dim, "conv", "query")(crops.reshape(b * n_rot, s, s, c))
         query = query.reshape(b, n_rot, s, s, cfg.feature_dim)
         offset = cfg.pad - s // 2
-        return jax.vmap(lambda k, q: cross_correlate(k, q, (h, w), offset))(key, query)
+        correlate = cross_correlate_fft if cfg.correlation == "fft" else cross_correlate
+        logits = jax.vmap(lambda k, q: correlate(k, q, (h, w), offset))(key, query)
+        return resize_logits(logits, full_hw)
 
 
 def init_variables(module: nn.Module, key: jax.Array, batch_size: int = 1,

@@ -48,11 +48,16 @@ from hclm_jax.networks import transporter
 from hclm_jax.networks.resnet import ResNet43Config
 from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
 from hclm_jax.networks.two_stream import TwoStreamConfig
-from hclm_jax.training import checkpoints, metrics as metrics_lib
+from hclm_jax.training import checkpoints, metrics as metrics_lib, presets
+from hclm_jax.training.presets import PRESETS
 
 METHODS = ("transporter", "two-stream")
-PRESETS = ("small", "default")
 BEST_METRIC = "eval/success_rate"
+CPU_WIDTH = 16  # network width of the ``cpu`` preset (docs/design-notes.md "cpu preset")
+# Adam step of the ``cpu`` preset: 10x Ravens' 1e-4, for 20x fewer updates of a 4x narrower net
+# (at 1e-4 a Transporter reached 66 % on block-insertion in 2000 updates; measured in
+# docs/design-notes.md "cpu preset").
+CPU_LEARNING_RATE = 1e-3
 TRANSITION_KEYS = ("rgb", "height", "p0", "p1", "rot")
 
 
@@ -80,6 +85,14 @@ class TrainConfig:
       time_budget_s: wall-clock seconds of training (this process, compilation included) after
         which the run validates, checkpoints and stops early, before ``steps``; the test still
         runs. 0 (default) = no budget. Ours, for fixed-length GPU sessions.
+      scan_chunks: run each chunk of ``log_every`` updates as one ``lax.scan`` program (True)
+        or as a Python loop of jitted updates (False, default: XLA:CPU ran the update 6.7x
+        slower inside a scan; ``make_chunk_fn``). Both draw the same batches. Ours.
+      preset: the name of the preset the settings started from (``preset_config``; "custom"
+        otherwise): a label for results.json and the report, nothing reads it.
+      compare_untrained: after the test, also run the untrained networks (the run's initial
+        weights) on the same test episodes, so that results.json and the CLI say what training
+        changed. Ours; on in the ``cpu`` preset.
     """
 
     task: str = "block-insertion"
@@ -96,8 +109,16 @@ class TrainConfig:
     rollout_batch_size: int = 50
     seed: int = 0
     time_budget_s: float = 0.0
+    scan_chunks: bool = False
+    preset: str = "custom"
+    compare_untrained: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.preset, str):
+            raise ValueError(f"TrainConfig.preset must be a string, got {self.preset!r}")
+        for name in ("scan_chunks", "compare_untrained"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; valid methods: {', '.join(METHODS)}")
         want = "resnet43" if self.method == "transporter" else "two_stream"
@@ -136,7 +157,11 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
     ``default`` uses the published widths (ResNet43 width 64; two-stream: CLIP RN50 if
     ``clip_weights`` is given, else the lighter RGB encoder of width 32, decoder 64, depth 64).
     ``small`` uses width 4 everywhere and a 16 x 16 place crop (pad 8) instead of Ravens'
-    64 x 64 (pad 32): a smoke run, not a model. The transport cross-correlation costs
+    64 x 64 (pad 32): a smoke run, not a model. ``cpu`` (a real model for a 2-core CPU,
+    chosen by measurement: docs/design-notes.md "cpu preset") keeps the structure (two streams,
+    36 place rotations, transport crop correlation) at half resolution (``downsample=2``: 160 x 80
+    pixels of 6.25 mm, so the 32 x 32 crop, pad 16, covers Ravens' 20 cm crop), width 16
+    everywhere, and the FFT correlation (``correlation="fft"``). The transport cross-correlation costs
     (H + 2 pad)(W + 2 pad) crop^2 K R multiply-adds per sample (38 GFLOP forward at 64 x 64 and
     36 rotations), minutes per update on a loaded 2-core CPU; 16 x 16 cuts it 16-fold.
     """
@@ -149,11 +174,16 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
         resnet = ResNet43Config(width=4)
         ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights, rgb_width=4,
                              decoder_width=4, depth_width=4)
+    elif preset == "cpu":
+        resnet = ResNet43Config(width=CPU_WIDTH)
+        ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights, rgb_width=CPU_WIDTH,
+                             decoder_width=CPU_WIDTH, depth_width=CPU_WIDTH)
     else:
         resnet = ResNet43Config()
         ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights)
     backbone = "resnet43" if method == "transporter" else "two_stream"
-    crop = {"crop_size": 16, "pad": 8} if preset == "small" else {}
+    crop = {"small": {"crop_size": 16, "pad": 8},
+            "cpu": {"crop_size": 32, "pad": 16, "downsample": 2, "correlation": "fft"}}.get(preset, {})
     return TransporterConfig(backbone=backbone, resnet=resnet, two_stream=ts,
                              image_shape=tuple(image_shape), **crop)
 
@@ -167,9 +197,20 @@ def preset_config(preset: str = "default", task: str = "block-insertion",
       40k iterations at batch 1), validation of 100 episodes every 1000 updates, test of 100.
     - ``small`` (CPU smoke run): width-4 networks, 2 demos, 20 updates at batch 2, validation
       of 2 episodes every 10 updates, test of 2 episodes.
+    - ``cpu`` (a real run on a 2-core CPU, about 20-30 minutes with demos and test): the ``cpu``
+      networks, 10 demos, Adam lr ``CPU_LEARNING_RATE`` (1e-3), batch 1 (Ravens'), 2000 updates (transporter) or 1500 (two-stream,
+      1.5x the cost per update), validation of 20 episodes every 500 updates, test of 100,
+      episodes one at a time (batch 1 is the fastest on CPU).
     """
     net = network_config(method, preset, clip_weights)
-    if preset == "small":
+    overrides = {"preset": preset, **overrides}
+    if preset == "cpu":
+        base = TrainConfig(task=task, method=method, network=net, n_demos=10,
+                           bc=bc.BCConfig(learning_rate=CPU_LEARNING_RATE),
+                           steps=2000 if method == "transporter" else 1500, batch_size=1,
+                           log_every=100, eval_every=500, eval_episodes=20, test_episodes=100,
+                           rollout_batch_size=1, compare_untrained=True)
+    elif preset == "small":
         base = TrainConfig(task=task, method=method, network=net, n_demos=2, steps=20,
                            batch_size=2, log_every=10, eval_every=10, eval_episodes=2,
                            test_episodes=2, rollout_batch_size=2)
@@ -346,19 +387,43 @@ def train_chunk(nets: Networks, bc_config: bc.BCConfig, batch_size: int, n_steps
                 state: TrainState, data: Mapping[str, jax.Array], key: jax.Array):
     """``n_steps`` updates under ``lax.scan``; returns (state, mean metrics of the chunk)."""
     def body(st, k):
-        k_batch, k_aug = jax.random.split(k)
-        return update_step(nets, bc_config, st, sample_batch(data, k_batch, batch_size), k_aug)
+        return _sampled_update(nets, bc_config, batch_size, st, data, k)
 
     state, ms = jax.lax.scan(body, state, jax.random.split(key, n_steps))
     return state, jax.tree_util.tree_map(jnp.mean, ms)
 
 
+def _sampled_update(nets: Networks, bc_config: bc.BCConfig, batch_size: int, state: TrainState,
+                    data: Mapping[str, jax.Array], key: jax.Array):
+    """One update on a batch drawn with ``key`` (the body of ``train_chunk``)."""
+    k_batch, k_aug = jax.random.split(key)
+    return update_step(nets, bc_config, state, sample_batch(data, k_batch, batch_size), k_aug)
+
+
 def make_chunk_fn(nets: Networks, config: TrainConfig, n_steps: int | None = None):
-    """Jitted ``(state, data, key) -> (state, metrics)`` of ``n_steps`` (``log_every``) updates;
-    the input state's buffers are donated."""
+    """``(state, data, key) -> (state, mean metrics)`` of ``n_steps`` (``log_every``) updates;
+    the input state's buffers are donated.
+
+    With ``config.scan_chunks`` the chunk is one jitted ``train_chunk`` (``lax.scan``); without
+    (the default) a Python loop calls one jitted update per step with the same keys
+    (``split(key, n)``), so both give the same updates. The loop exists because XLA:CPU ran the
+    update 6.7x slower inside the scan's while loop than as its own program (0.43 s vs 2.9 s per
+    update, cpu preset, 2 cores; docs/design-notes.md "cpu preset")."""
     n = config.log_every if n_steps is None else n_steps
-    return jax.jit(functools.partial(train_chunk, nets, config.bc, config.batch_size, n),
-                   donate_argnums=(0,))
+    if config.scan_chunks:
+        return jax.jit(functools.partial(train_chunk, nets, config.bc, config.batch_size, n),
+                       donate_argnums=(0,))
+    one = jax.jit(functools.partial(_sampled_update, nets, config.bc, config.batch_size),
+                  donate_argnums=(0,))
+
+    def chunk(state, data, key):
+        ms = []
+        for k in jax.random.split(key, n):
+            state, m = one(state, data, k)
+            ms.append(m)
+        return state, jax.tree_util.tree_map(lambda *v: jnp.mean(jnp.stack(v)), *ms)
+
+    return chunk
 
 
 # -- data -------------------------------------------------------------------------------------------
@@ -600,12 +665,19 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
         bar = metrics_lib.progress_bar(config.steps, step, f"BC {config.method}", progress)
         t_start = time.perf_counter()
         out_of_time = False
+        say = metrics_lib.status
+        say(f"BC {config.method} on {config.task}: {len(data['p0'])} transitions, updates "
+            f"{step}..{config.steps} at batch {config.batch_size}; compiling the update "
+            f"({config.log_every} per chunk)")
         while step < config.steps:
             t0 = time.perf_counter()
             state, m = chunk(state, dev_data, jax.random.fold_in(k_train, step))
             m = jax.device_get(m)
             dt = time.perf_counter() - t0
             step += config.log_every
+            say(f"BC step {step}/{config.steps}: loss pick {m['loss_pick']:.3f} place "
+                f"{m['loss_place']:.3f}, acc pick {m['acc_pick']:.2f} place {m['acc_place']:.2f} "
+                f"({config.log_every / dt:.2f} updates/s)")
             bar.update(config.log_every)
             record = metrics_lib.flatten("train", m)
             record["train/steps_per_s"] = config.log_every / dt
@@ -616,9 +688,12 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
             if step % config.eval_every == 0 or step >= config.steps or out_of_time:
                 if evaluate_fn is not None and config.eval_episodes > 0:
                     t1 = time.perf_counter()
+                    say(f"BC step {step}: validating on {len(val_seeds)} episodes")
                     ev = evaluate_fn(TransporterAgent.from_state(config.network, state), val_seeds)
                     record.update(metrics_lib.flatten("eval", ev))
                     record["eval/wall_s"] = time.perf_counter() - t1
+                    say(f"BC step {step}: validation success {ev['success_rate']:.2f}, mean "
+                        f"length {ev['mean_length']:.2f} ({record['eval/wall_s']:.0f} s)")
                 ckpt.save(step, state, {k: v for k, v in record.items() if k.startswith("eval/")})
             writer.write(step, record)
             if out_of_time:
@@ -674,6 +749,8 @@ def load_or_collect_demos(config: TrainConfig, dataset_path: Path, batch_size: i
 
     dataset_path = Path(dataset_path)
     if not dataset_path.exists():
+        metrics_lib.status(f"collecting {config.n_demos} oracle demos of {config.task} into "
+                           f"{dataset_path} (compiling the env first)")
         task_config = tasks.default_config(config.task)
         env = Env(tasks.make(config.task, task_config))
         res = demos.collect_demos(env, config.n_demos, min(batch_size, config.n_demos),
@@ -684,6 +761,20 @@ def load_or_collect_demos(config: TrainConfig, dataset_path: Path, batch_size: i
                 f"succeeded in {res.attempts} attempts; nothing written to {dataset_path}")
         demos.write_dataset(dataset_path, config.task, task_config, res.episodes)
     return demos.open_dataset(dataset_path, expect_task=config.task)
+
+
+def summary_sentence(config: TrainConfig, test: dict, untrained: dict | None,
+                     steps_done: int) -> str:
+    """One plain sentence on what a BC run achieved on its test episodes (and, if measured,
+    what the untrained networks did on the same episodes)."""
+    n = test["episodes"]
+    text = (f"The {config.method} trained by BC for {steps_done} updates on {config.n_demos} "
+            f"demos solved {round(test['success_rate'] * n)} of {n} {config.task} test episodes "
+            f"(mean length {test['mean_length']:.2f})")
+    if untrained is not None:
+        text += (f"; with its untrained initial weights the same network solved "
+                 f"{round(untrained['success_rate'] * n)} of the same {n}")
+    return text + "."
 
 
 def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path: str | os.PathLike,
@@ -714,13 +805,28 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     test = (seeds_lib.test_seeds(config.test_episodes) if test_seeds is None
             else np.asarray(test_seeds))
     t1 = time.perf_counter()
+    metrics_lib.status(f"testing the best checkpoint (step {best_step}) on {len(test)} test "
+                       "episodes")
     test_out = evaluate(agent, test) if len(test) else summarize_episodes([], [])
     test_wall = time.perf_counter() - t1
+    metrics_lib.status(f"test: success {test_out['success_rate']:.2f}, mean length "
+                       f"{test_out['mean_length']:.2f} over {test_out['episodes']} episodes "
+                       f"({test_wall:.0f} s)")
+    record = {**metrics_lib.flatten("test", test_out), "test/wall_s": test_wall}
+    untrained = None
+    if config.compare_untrained and len(test):
+        metrics_lib.status(f"running the untrained networks on the same {len(test)} test episodes")
+        nets = make_networks(config.network, config.bc.learning_rate)
+        k_init, _ = jax.random.split(jax.random.PRNGKey(config.seed))  # ``make_train``'s init key
+        untrained = evaluate(TransporterAgent.from_state(config.network,
+                                                         init_train_state(nets, k_init)), test)
+        record.update(metrics_lib.flatten("test_untrained", untrained))
     metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir)).write(
-        result.steps_done, {**metrics_lib.flatten("test", test_out), "test/wall_s": test_wall})
+        result.steps_done, record)
     ts = config.network.two_stream
     results = {
-        "task": config.task, "method": config.method,
+        "task": config.task, "method": config.method, "preset": config.preset,
+        "scale": presets.scale_of(config.preset),
         "test_success_rate": test_out["success_rate"], "test_mean_episode_length": test_out["mean_length"],
         "test_episodes": test_out["episodes"], "test_seeds": [int(s) for s in test],
         "best_step": best_step, "steps": config.steps, "steps_done": result.steps_done,
@@ -734,6 +840,10 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
         "resumed_from_step": result.resumed_from,
         "config": checkpoints.to_jsonable(config),
     }
+    results["summary"] = summary_sentence(config, test_out, untrained, result.steps_done)
+    if untrained is not None:
+        results["untrained_test_success_rate"] = untrained["success_rate"]
+        results["untrained_test_mean_episode_length"] = untrained["mean_length"]
     if config.method == "two-stream" and not ts.use_clip:
         results["note"] = ("no CLIP weights given: the RGB stream is the lighter encoder trained "
                            "from scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")

@@ -16,7 +16,8 @@ One batched env step (``HCLMConfig.num_envs`` worlds, all always running: done w
    sees no target) the env executes the push instead and the transition is stored as a push.
 2. The env step (``BatchedEnv``'s jitted step); the STP reward is the env's ``state.reward``
    (weights ``HRLConfig.push_reward_weight`` / ``pick_place_reward_weight`` passed to the env).
-3. ``store_and_update`` (jitted): the ``num_envs`` transitions go into the prioritized replay
+3. ``store_and_update`` (two jitted programs, ``store`` and ``sampled_update``, the loop between
+   them in Python): the ``num_envs`` transitions go into the prioritized replay
    (o_tm1 and o_t as uint8 RGB + float16 height at DLAN's resolution, a_high, push k/u/v in the
    push-map frame, is_random, reward, terminal); transitions of physics-failed worlds get
    priority 0 (never sampled). Then ``updates_per_step * num_envs`` updates (``hrl.update_step``
@@ -75,14 +76,16 @@ from hclm_jax import workspace
 from hclm_jax.algorithms import exploration, hrl
 from hclm_jax.algorithms.hrl import HRLBatch, HRLTrainConfig, HRLTrainState
 from hclm_jax.algorithms.hrl_config import (HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, TPG_CONFIG,
-                                             ExplorationConfig, HRLConfig, ReplayConfig)
+                                             ExplorationConfig, HRLConfig, ReplayConfig,
+                                             SEQConfig)
 from hclm_jax.algorithms.replay import PrioritizedBuffer, make_prioritized_buffer
 from hclm_jax.env.env import PICK_PLACE, PUSH, Action, BatchedEnv, Env, EnvConfig, EnvState
 from hclm_jax.env.task import Task
 from hclm_jax.networks import dlan as dlan_lib
 from hclm_jax.networks.dlan import DLANConfig
 from hclm_jax.networks.two_stream import TwoStreamConfig
-from hclm_jax.training import checkpoints, metrics as metrics_lib, seeds as seeds_lib
+from hclm_jax.training import checkpoints, metrics as metrics_lib, presets, seeds as seeds_lib
+from hclm_jax.training.presets import PRESETS
 
 Array = jax.Array
 log = logging.getLogger(__name__)
@@ -90,7 +93,10 @@ PickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array]]
 # (key, one world) -> (Action, valid, value [] float): an option that also rates its action
 ValuedPickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array, Array]]
 
-PRESETS = ("small", "default")
+# ``cpu`` preset sizes (docs/design-notes.md "cpu preset"): DLAN's view stride, epochs, episodes.
+CPU_OBS_STRIDE = 4
+CPU_EPOCHS = 6
+CPU_EPISODES_PER_EPOCH = 20
 BEST_METRIC = "eval/success_rate"
 RESULTS_FILE = "results.json"
 ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
@@ -124,6 +130,12 @@ class HCLMConfig:
         further training epoch starts; the epoch in progress is validated and checkpointed, then
         the best checkpoint is tested as usual. 0 (default) = train all ``epochs``. Ours, for
         fixed-length GPU sessions; ``results.json`` says whether it cut the run short.
+      preset: name of the preset the settings started from (``preset_config``; "custom"
+        otherwise): a label for results.json and the report.
+      compare_pick_place_only: after the test, also run the frozen pick&place option alone
+        (the Pick&Place-only baseline, paper Table II) on the same test episodes; results.json
+        gets ``pick_place_only_*`` and the summary sentence compares the two. Ours; on in the
+        ``cpu`` preset.
     """
 
     train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
@@ -133,8 +145,15 @@ class HCLMConfig:
     seed: int = 0
     progress: bool = True
     time_budget_s: float = 0.0
+    preset: str = "custom"
+    compare_pick_place_only: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.preset, str):
+            raise ValueError(f"HCLMConfig.preset must be a string, got {self.preset!r}")
+        if not isinstance(self.compare_pick_place_only, bool):
+            raise ValueError(f"HCLMConfig.compare_pick_place_only must be a bool, got "
+                             f"{self.compare_pick_place_only!r}")
         if not isinstance(self.train, HRLTrainConfig):
             raise ValueError(f"HCLMConfig.train must be an HRLTrainConfig, got {self.train!r}")
         for name in ("num_envs", "obs_stride"):
@@ -172,6 +191,8 @@ class HCLMConfig:
         d.pop("pick_place_checkpoint")
         d.pop("progress")
         d.pop("time_budget_s")
+        d.pop("preset")
+        d.pop("compare_pick_place_only")
         return d
 
 
@@ -185,11 +206,36 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
+    - ``cpu`` (a real run on a 2-core CPU, under an hour with validation and a 100-episode
+      test; sizes measured in docs/design-notes.md "cpu preset"): DLAN on the heightmap
+      subsampled by ``CPU_OBS_STRIDE`` (80 x 40, 12.5 mm pixels) with widths 16 (high level 64),
+      one world, ``CPU_EPOCHS`` epochs x ``CPU_EPISODES_PER_EPOCH`` episodes, 10 validation
+      episodes per epoch, 100 test episodes, replay 2000, batch 4 from 8 transitions on, TSUS
+      tau = 2 epochs, push epsilon annealed over 3 epochs, target period 50 updates; SEQ's
+      pixel constants scaled to the coarser pixels (k_x 2, k_y 1, sigma 1 / 0.5: the same 2.5 cm
+      by 1 cm region as the paper-scale 8 / 3 at 3.125 mm).
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
     use_clip = clip_weights is not None
     h, w = workspace.IMAGE_SHAPE
+    overrides = {"preset": preset, **overrides}
+    if preset == "cpu":
+        stride, width = CPU_OBS_STRIDE, 16
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   rgb_width=width, decoder_width=width,
+                                                   depth_width=width),
+                        image_shape=(h // stride, w // stride), high_width=4 * width,
+                        high_hidden=4 * width)
+        hc = HRLConfig(tau=2, epochs=CPU_EPOCHS, episodes_per_epoch=CPU_EPISODES_PER_EPOCH,
+                       validation_episodes=10, test_episodes=100, target_update_period=50,
+                       seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
+                       exploration=ExplorationConfig(push_epsilon_decay_epochs=3.0),
+                       replay=ReplayConfig(buffer_size=2000, batch_size=4, min_size=8))
+        return dataclasses.replace(
+            HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=1, obs_stride=stride,
+                       pick_place_checkpoint=pick_place_checkpoint, compare_pick_place_only=True),
+            **{k: v for k, v in overrides.items() if v is not None})
     if preset == "small":
         stride = 4
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
@@ -324,41 +370,51 @@ def to_batch(items: Mapping[str, Array], weights: Array) -> HRLBatch:
         weights=weights)
 
 
-def store_and_update(train_config: HRLTrainConfig, buffer: PrioritizedBuffer, n_updates: int,
-                     train_state: HRLTrainState, replay_state, key: Array, items: dict,
-                     failed: Array, epoch: Array, beta: Array):
-    """Add a batch of transitions (priority 0 where ``failed``), then ``n_updates`` updates if the
-    replay can be sampled. Returns (train_state, replay_state, metric sums, updates done)."""
+def store(buffer: PrioritizedBuffer, replay_state, items: dict, failed: Array):
+    """Add a batch of transitions to the replay, with priority 0 where ``failed`` [B] (a
+    physics-failed world's transition is never sampled)."""
     n = failed.shape[0]
     slots = jnp.mod(replay_state.insert_index + jnp.arange(n, dtype=jnp.int32), buffer.max_size)
     replay_state = buffer.add(replay_state, items)
     pri = replay_state.priorities
-    replay_state = replay_state.replace(
-        priorities=pri.at[slots].set(jnp.where(failed, 0.0, pri[slots])))
-    metric_names = _UPDATE_METRICS
+    return replay_state.replace(priorities=pri.at[slots].set(jnp.where(failed, 0.0, pri[slots])))
 
-    def one(i, carry):
-        ts, rs, sums = carry
-        sample = buffer.sample(rs, jax.random.fold_in(key, i), beta)
-        ts, m, priorities = hrl.update_step(ts, to_batch(sample.items, sample.weights), epoch,
-                                            train_config)
-        rs = buffer.update_priorities(rs, sample.indices, priorities)
-        sums = {k: sums[k] + m[k] for k in metric_names}
-        return ts, rs, sums
 
-    zeros = {k: jnp.zeros((), jnp.float32) for k in metric_names}
+def can_update(buffer: PrioritizedBuffer, replay_state) -> Array:
+    """[] bool: the replay holds ``min_size`` transitions and some positive priority."""
+    return buffer.can_sample(replay_state) & (jnp.sum(replay_state.priorities) > 0)
 
-    def run(args):
-        ts, rs = args
-        return jax.lax.fori_loop(0, n_updates, one, (ts, rs, zeros))
 
-    def skip(args):
-        ts, rs = args
-        return ts, rs, zeros
+def sampled_update(train_config: HRLTrainConfig, buffer: PrioritizedBuffer,
+                   train_state: HRLTrainState, replay_state, key: Array, epoch: Array,
+                   beta: Array):
+    """One ``hrl.update_step`` on a prioritized sample drawn with ``key``, new priorities
+    written back. Returns (train_state, replay_state, metrics of ``_UPDATE_METRICS``)."""
+    sample = buffer.sample(replay_state, key, beta)
+    train_state, m, priorities = hrl.update_step(
+        train_state, to_batch(sample.items, sample.weights), epoch, train_config)
+    replay_state = buffer.update_priorities(replay_state, sample.indices, priorities)
+    return train_state, replay_state, {k: m[k] for k in _UPDATE_METRICS}
 
-    ok = buffer.can_sample(replay_state) & (jnp.sum(replay_state.priorities) > 0)
-    train_state, replay_state, sums = jax.lax.cond(ok, run, skip, (train_state, replay_state))
-    return train_state, replay_state, sums, jnp.where(ok, n_updates, 0)
+
+def store_and_update(runtime: "_Runtime", n_updates: int, train_state: HRLTrainState,
+                     replay_state, key: Array, items: dict, failed: Array, epoch: Array,
+                     beta: Array):
+    """``store``, then ``n_updates`` ``sampled_update`` calls (keys ``fold_in(key, i)``) if
+    ``can_update``. Returns (train_state, replay_state, metric sums, updates done).
+
+    The loop and the check run in Python around two jitted programs, not as a ``fori_loop``
+    under ``lax.cond`` inside one: XLA:CPU ran the update 16x slower inside the loop (61 s vs
+    3.8 s, DLAN width 16 at 80 x 40, batch 4; docs/design-notes.md "cpu preset")."""
+    replay_state = runtime.store(replay_state, items, failed)
+    sums = {k: jnp.zeros((), jnp.float32) for k in _UPDATE_METRICS}
+    if not bool(runtime.can_update(replay_state)):
+        return train_state, replay_state, sums, 0
+    for i in range(n_updates):
+        train_state, replay_state, m = runtime.update(train_state, replay_state,
+                                                      jax.random.fold_in(key, i), epoch, beta)
+        sums = {k: sums[k] + m[k] for k in _UPDATE_METRICS}
+    return train_state, replay_state, sums, n_updates
 
 
 _UPDATE_METRICS = ("train/loss", "train/loss_push", "train/loss_high", "train/grad_norm",
@@ -408,9 +464,11 @@ class _Runtime:
         train = _static_train_config(config)
         self.policy = jax.jit(functools.partial(policy_step, train, config.obs_stride,
                                                 pick_place_policy, self.valued_option))
-        self.store_and_update = jax.jit(
-            functools.partial(store_and_update, train, self.buffer, n_updates),
-            donate_argnums=(0, 1))
+        self.store = jax.jit(functools.partial(store, self.buffer), donate_argnums=(0,))
+        self.can_update = jax.jit(functools.partial(can_update, self.buffer))
+        self.update = jax.jit(functools.partial(sampled_update, train, self.buffer),
+                              donate_argnums=(0, 1))
+        self.store_and_update = functools.partial(store_and_update, self, n_updates)
         self.select = jax.jit(_select)
         self.view = jax.jit(functools.partial(dlan_view, stride=config.obs_stride))
 
@@ -683,6 +741,9 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
                                    epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
     stopped_by_time_budget = False
+    metrics_lib.status(f"HCLM on {task_name}: epochs {epoch + 1}..{hc.epochs} of "
+                       f"{hc.episodes_per_epoch} episodes, {b} worlds, option: {option_name}; "
+                       "compiling the env step, DLAN's policy and update")
     while epoch < hc.epochs:
         if epoch_callback is not None:  # a host copy: the device state is donated to updates
             epoch_callback(epoch, jax.device_get(train_state))
@@ -719,6 +780,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
             if env_steps == 0 or (resumed_from is not None and steps_epoch == 0):
                 log.info("first batched step done (compiles included) at %.1f s",
                          time.perf_counter() - t_start)
+                metrics_lib.status(f"HCLM: first batched env step and update done (compiled) "
+                                   f"after {time.perf_counter() - t_start:.0f} s")
             if n:
                 for k, v in jax.device_get(s).items():
                     sums[k] += float(v)
@@ -774,9 +837,18 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         epoch += 1
         log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch, train_wall,
                  steps_epoch * b, n_upd)
+        metrics_lib.status(
+            f"HCLM epoch {epoch}/{hc.epochs} trained in {train_wall:.0f} s: train success "
+            f"{record['train/success_rate']:.2f}, length {record['train/mean_episode_length']:.2f}, "
+            f"pushes {record['train/push_count']:.2f}, {n_upd} updates; validating on "
+            f"{len(val_seeds)} episodes")
         ev = evaluate(rt, train_state.variables, val_seeds, jax.random.fold_in(run_key, 3))
         log.info("epoch %d validated: success %.2f in %.1f s", epoch, ev["success_rate"],
                  ev["wall_s"])
+        metrics_lib.status(
+            f"HCLM epoch {epoch}: validation success {ev['success_rate']:.2f}, length "
+            f"{ev['mean_episode_length']:.2f}, pushes {ev['push_count']:.2f}, pick&places "
+            f"{ev['pick_place_count']:.2f} ({ev['wall_s']:.0f} s)")
         record.update(_eval_metrics("eval", ev))
         mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, episodes_started, env_steps,
                                    updates), {k: v for k, v in record.items() if k.startswith("eval/")})
@@ -790,11 +862,18 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     best = mgr.best_step()
     tree, meta = mgr.restore(abstract_checkpoint(config), "best")
     best_vars = jax.tree_util.tree_map(jnp.asarray, tree["train_state"]).variables
+    metrics_lib.status(f"HCLM: testing the best checkpoint (epoch {best}) on {len(tst_seeds)} "
+                       "test episodes")
     test = evaluate(rt, best_vars, tst_seeds, jax.random.fold_in(run_key, 4))
+    metrics_lib.status(f"HCLM test: success {test['success_rate']:.2f}, length "
+                       f"{test['mean_episode_length']:.2f}, pushes {test['push_count']:.2f} "
+                       f"({test['wall_s']:.0f} s)")
     writer.write(epoch, _eval_metrics("test", test))
     ts_cfg = config.train.dlan.two_stream
     results = {
         "task": task_name, "method": method_name(config, option_name),
+        "preset": config.preset, "scale": presets.scale_of(config.preset),
+        "pick_place_option_kind": "oracle" if option_name.startswith(ORACLE) else "bc",
         "test_success_rate": test["success_rate"],
         "test_mean_episode_length": test["mean_episode_length"],
         "test_mean_reward": test["mean_reward"], "test_episodes": test["episodes"],
@@ -819,6 +898,27 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         "wall_time_s": writer.wall_time(), "session_wall_time_s": time.perf_counter() - t_start,
         "config": checkpoints.to_jsonable(config),
     }
+    pp_only = None
+    if config.compare_pick_place_only and len(tst_seeds):
+        from hclm_jax.training import rollout
+
+        metrics_lib.status(f"running the pick&place option alone (Pick&Place-only) on the same "
+                           f"{len(tst_seeds)} test episodes")
+        out = rollout.run_episodes(rt.env, rt.pick_place_policy, tst_seeds, b)
+        pp_only = {"success_rate": float(np.mean(out.success)),
+                   "mean_episode_length": float(np.mean(out.length))}
+        results.update({"pick_place_only_success_rate": pp_only["success_rate"],
+                        "pick_place_only_mean_episode_length": pp_only["mean_episode_length"],
+                        "pick_place_only_success": [bool(x) for x in out.success]})
+        writer.write(epoch, metrics_lib.flatten("test_pick_place_only", pp_only))
+    n = test["episodes"]
+    results["summary"] = (
+        f"{results['method']} ({config.preset} preset, option: {option_name}) solved "
+        f"{round(test['success_rate'] * n)} of {n} {task_name} test episodes (mean length "
+        f"{test['mean_episode_length']:.2f}, {test['push_count']:.2f} pushes per episode)"
+        + ("" if pp_only is None else
+           f"; the option alone (Pick&Place-only) solved {round(pp_only['success_rate'] * n)} "
+           f"of the same {n} (mean length {pp_only['mean_episode_length']:.2f})") + ".")
     if not ts_cfg.use_clip:
         results["note"] = ("no CLIP weights: DLAN's RGB stream is the lighter encoder trained from "
                            "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
@@ -968,7 +1068,7 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
 
     Args:
       task_name: cluttered task, e.g. ``cluttered-block-insertion``.
-      preset: ``small`` or ``default``, used for both the BC run and HCLM.
+      preset: ``small``, ``cpu`` or ``default``, used for both the BC run and HCLM.
       run_dir: HCLM run directory (default ``runs/<task>-hclm``).
       data_dir: where demo datasets live (``bc_train.default_dataset_path``).
       clip_weights: CLIP RN50 .npz for the BC option and DLAN (None: lighter RGB encoder).
@@ -978,8 +1078,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
       bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
       bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
       overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
-        ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq``, ``high_level``
-        (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
+        ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq``, ``high_level``,
+        ``learning_rate`` (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
         ignored.
     """
     from hclm_jax.training import bc_train
@@ -997,7 +1097,7 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
     top = {k: overrides.pop(k) for k in ("num_envs", "seed", "time_budget_s") if k in overrides}
     hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
                                             "test_episodes", "use_tsus", "use_seq",
-                                            "high_level")
+                                            "high_level", "learning_rate")
               if k in overrides}
     if overrides:
         raise ValueError(f"unknown overrides {sorted(overrides)}")

@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 METRICS_FILE = "metrics.jsonl"
+_T0 = time.perf_counter()  # process start (about): the clock of ``status`` lines
 
 
 def scalar(value: Any) -> Any:
@@ -100,3 +101,16 @@ def track(iterable: Iterable, total: int | None = None, desc: str = "", enabled:
 
     show = enabled and (sys.stderr.isatty() or bool(os.environ.get("HCLM_JAX_PROGRESS")))
     return tqdm(iterable, total=total, desc=desc, disable=not show, dynamic_ncols=True, leave=False)
+
+
+def status(message: str, enabled: bool = True) -> None:
+    """One progress line on stderr, ``[elapsed s] message``, elapsed since the process imported
+    this module; shown whether or not stderr is a terminal (bars are not), so logs of runs in
+    the background show each phase (compiling, epochs, validation, test). Written through
+    ``tqdm.write`` so that open bars are not garbled. ``HCLM_JAX_QUIET=1`` silences them."""
+    if not enabled or os.environ.get("HCLM_JAX_QUIET"):
+        return
+    from tqdm.auto import tqdm
+
+    tqdm.write(f"[{time.perf_counter() - _T0:7.1f} s] {message}", file=sys.stderr)
+    sys.stderr.flush()
