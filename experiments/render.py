@@ -3,9 +3,17 @@ headless (``MUJOCO_GL=egl``), a perspective view; ``--gif`` records a short epis
 primitives from the perspective camera.
 
     python -m experiments.render [--task NAME] [--seed 0] [--out renders] [--gif] [--steps 4]
+    python -m experiments.render --checkpoint RUN [--task NAME] [--seed S] --gif
 
 ``--task`` takes any registered task name, or ``blocks`` (12 loose blocks, the default). Files:
 ``OUT/<task>_seed<S>_heightmap.png``, ``..._view.png`` and, with ``--gif``, ``..._episode.gif``.
+
+With ``--checkpoint`` (a BC run of ``experiments.train --method transporter|two-stream`` or an
+HCLM run) the GIF shows a greedy episode of that policy on test seed ``--seed`` (default: the
+first test seed) of its task (or ``--task``): one heightmap frame per step with the chosen
+primitive drawn on it (pick&place: pick circle red, place circle green with the rotation bin;
+push: a yellow arrow from its start along its direction), and the last frame with the outcome.
+Files: ``OUT/<task>_<run name>_seed<S>_policy.gif`` and the frames as one PNG strip.
 """
 from __future__ import annotations
 
@@ -67,6 +75,126 @@ def perspective_frames(scene, qpos_list, mocap, size=(480, 640)):
     return frames
 
 
+def annotate(image, action, scale: int = 1, text: str = ""):
+    """Draw an ``env.Action`` (one world) on a ``heightmap_image`` (PIL image, flipped rows)."""
+    import numpy as np
+    from PIL import ImageDraw
+
+    from hclm_jax import workspace as ws
+    from hclm_jax.env.env import PUSH
+    from hclm_jax.env.primitives import PrimitiveConfig
+
+    draw = ImageDraw.Draw(image)
+    h = ws.IMAGE_SHAPE[0]
+
+    def xy(p):  # array pixel (row, col) -> image point (x, y) after the vertical flip
+        return (int(p[1]) * scale, (h - 1 - int(p[0])) * scale)
+
+    p0, p1 = np.asarray(action.p0), np.asarray(action.p1)
+    r = 4 * scale
+    if int(action.primitive) == PUSH:
+        x0, y0 = xy(p0)
+        theta = float(ws.bin_to_angle(int(action.rot), ws.PUSH_ROTATIONS))
+        length = PrimitiveConfig().push_length / ws.PIXEL_SIZE * scale
+        x1, y1 = x0 + length * np.cos(theta), y0 - length * np.sin(theta)  # +y is up
+        draw.line([(x0, y0), (x1, y1)], fill=(255, 220, 0), width=2 * scale)
+        draw.ellipse([x0 - r, y0 - r, x0 + r, y0 + r], outline=(255, 220, 0), width=scale)
+        label = f"push bin {int(action.rot)}"
+    else:
+        for p, colour in ((p0, (255, 40, 40)), (p1, (40, 255, 40))):
+            x, y = xy(p)
+            draw.ellipse([x - r, y - r, x + r, y + r], outline=colour, width=2 * scale)
+        label = f"pick&place rot {int(action.rot)}"
+    draw.text((4, 4), f"{text} {label}".strip(), fill=(255, 255, 255))
+    return image
+
+
+def policy_episode(checkpoint, task_name, seed):
+    """(task name, [(obs, Action)] per executed step, final obs, success) of a greedy episode
+    of the BC or HCLM policy in ``checkpoint`` on ``seed`` (None: the first test seed)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from hclm_jax.env import tasks
+    from hclm_jax.env.env import Env
+    from hclm_jax.training import bc_train, hrl_train, rollout, seeds
+
+    seed = int(seeds.test_seeds(1)[0]) if seed is None else seed
+    reset_keys, policy_keys = rollout.episode_keys(np.array([seed]))
+    if hrl_train.is_hclm_checkpoint(checkpoint):
+        import json
+
+        root = hrl_train.checkpoints.checkpoint_root(checkpoint)
+        saved = json.loads((root.parent / hrl_train.RESULTS_FILE).read_text())
+        task_name = task_name or saved["task"]
+        state_, config, _ = hrl_train.load_train_state(root, "best")
+        option = saved.get("pick_place_option", "")
+        if option.startswith(hrl_train.ORACLE):
+            policy = hrl_train.ORACLE
+        else:
+            config = hrl_train.dataclasses.replace(
+                config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
+            policy, _ = hrl_train._resolve_pick_place(task_name, config, None)
+        rt = hrl_train._runtime_for(task_name, config, policy)
+        b = config.num_envs
+        state = rt.reset(jnp.repeat(reset_keys, b, axis=0))
+        zero = jnp.float32(0.0)
+
+        def act(t, st):
+            action, _ = rt.policy(state_.variables, jax.random.fold_in(policy_keys[0], t), st,
+                                  zero, zero)
+            return action, rt.step(st, action)[0]
+    else:
+        agent, config, _ = bc_train.load_agent(checkpoint, "best")
+        task_name = task_name or config.task
+        env = Env(tasks.make(task_name))
+        step = jax.jit(jax.vmap(env.step))
+        state = jax.jit(jax.vmap(env.reset))(reset_keys)
+        policy = jax.jit(jax.vmap(lambda k, s: bc_train.params_policy(agent.config)(
+            agent.variables, k, s)))
+
+        def act(t, st):
+            action, _ = policy(jax.random.split(jax.random.fold_in(policy_keys[0], t), 1), st)
+            return action, step(st, action)
+
+    first = lambda tree: jax.tree.map(lambda x: np.asarray(x[0]), tree)  # noqa: E731
+    steps = []
+    for t in range(int(tasks.make(task_name).max_steps)):
+        if bool(np.asarray(state.done)[0]):
+            break
+        action, new = act(t, state)
+        steps.append((first(state.obs), first(action)))
+        state = new
+    return task_name, steps, first(state.obs), bool(np.asarray(state.success)[0]), seed
+
+
+def render_policy(args) -> None:
+    from PIL import Image, ImageDraw
+
+    task_name, steps, final_obs, success, seed = policy_episode(args.checkpoint, args.task_name,
+                                                                args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for i, (obs, action) in enumerate(steps):
+        im = Image.fromarray(heightmap_image(obs)).resize((640, 640), Image.NEAREST)
+        frames.append(annotate(im, action, scale=2, text=f"step {i + 1}:"))
+    last = Image.fromarray(heightmap_image(final_obs)).resize((640, 640), Image.NEAREST)
+    ImageDraw.Draw(last).text((4, 4), f"after {len(steps)} steps: "
+                              f"{'success' if success else 'not solved'}", fill=(255, 255, 255))
+    frames.append(last)
+    stem = f"{task_name}_{Path(args.checkpoint).resolve().name}_seed{seed}"
+    gif = out / f"{stem}_policy.gif"
+    frames[0].save(gif, save_all=True, append_images=frames[1:], duration=900, loop=0)
+    strip = Image.new("RGB", (640 * len(frames), 640))
+    for i, f in enumerate(frames):
+        strip.paste(f, (640 * i, 0))
+    strip.save(out / f"{stem}_policy.png")
+    print(f"wrote {gif} and {out / f'{stem}_policy.png'} ({len(steps)} steps, "
+          f"{'success' if success else 'not solved'})")
+
+
 def main(argv=None):
     from hclm_jax.env import tasks
 
@@ -76,13 +204,34 @@ def main(argv=None):
     p.add_argument("--out", default="renders", help="output directory (default: renders)")
     p.add_argument("--gif", action="store_true", help="also record an episode of random primitives")
     p.add_argument("--steps", type=int, default=4, help="primitives in the --gif episode (default 4)")
+    p.add_argument("--checkpoint", default=None, metavar="RUN",
+                   help="render a greedy test episode of this trained BC or HCLM run (with --gif)")
     args = p.parse_args(argv)
     valid = ("blocks",) + tasks.names()
+    task_given = any(a == "--task" or a.startswith("--task=") for a in (argv or sys.argv[1:]))
     if args.task not in valid:
         p.error(f"unknown task {args.task!r}; valid: {', '.join(valid)}")
     if args.steps < 1:
         p.error("--steps must be >= 1")
+    if ((Path(args.out).exists() and not Path(args.out).is_dir())
+            or Path(args.out).suffix.lower() in (".png", ".gif", ".jpg", ".jpeg")):
+        p.error(f"--out {args.out} looks like a file; --out names a directory for the pictures")
     runtime.enable_compilation_cache()
+    if args.checkpoint is not None:
+        from hclm_jax.training import checkpoints
+
+        if not args.gif:
+            p.error("--checkpoint renders an episode: add --gif")
+        if args.task == "blocks" and task_given:
+            p.error("--checkpoint needs a task of the run's kind, not 'blocks'")
+        args.task_name = args.task if task_given else None
+        args.seed = args.seed if any(a.startswith("--seed") for a in (argv or sys.argv[1:])) else None
+        try:
+            render_policy(args)
+        except checkpoints.CheckpointError as e:
+            print(f"error: {e}", file=sys.stderr)
+            sys.exit(1)
+        return
 
     import jax
     import numpy as np

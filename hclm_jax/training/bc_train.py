@@ -3,20 +3,21 @@
 Pieces, each usable alone:
 
 - ``TrainConfig`` and ``preset_config(preset, task, method)``: typed run settings; presets
-  ``small`` (a CPU smoke run of the whole pipeline) and ``default`` (one GPU).
+  ``small`` (a CPU smoke run of the whole pipeline), ``cpu`` (a real run on a 2-core CPU) and
+  ``default`` (the paper's sizes, one GPU).
 - ``TrainState``: pick and place ``NetState`` (params, non-trained variable collections, optimizer
   state) and the step.
 - ``update_step``: one BC update of both nets on a batch of demo transitions [B, ...]: Ravens
   augmentation (``algorithms.bc.augment``, vmapped), softmax cross-entropy over pixels x
   rotations of the one-hot demo label (``bc.action_loss``, vmapped, averaged over the batch),
-  Adam (``bc.make_optimizer``: lr 1e-4, frozen CLIP trunk). ``train_chunk`` runs ``n`` of them
-  under one ``lax.scan`` sampling batches uniformly (with replacement) from the transitions held
-  on the device.
+  Adam (``bc.make_optimizer``: lr 1e-4, frozen CLIP trunk). ``make_chunk_fn`` runs ``n`` of
+  them (a Python loop of one jitted update, or one ``lax.scan`` with ``scan_chunks``) sampling
+  batches uniformly (with replacement) from the transitions held on the device.
 - ``TransporterAgent``: greedy policy from observations (pick = argmax pixel of the attention
   logits, place = argmax pixel x rotation of the transport logits given that pick), usable as a
   rollout policy ``policy(key, state) -> (Action, valid)``.
-- ``make_train(config, data, ...)``: returns ``train(key)``; the update loop is jitted in chunks
-  of ``log_every`` steps; Python runs only at chunk boundaries (metrics) and at validation
+- ``make_train(config, data, ...)``: returns ``train(key)``; the updates run in chunks of
+  ``log_every`` steps; metrics are written at chunk boundaries, and at validation
   boundaries (validation success rate on the clean task, orbax checkpoint keeping the best by
   validation success and the latest). A killed run resumes from its latest checkpoint.
 - ``run_experiment``: collect demos if missing -> train -> test the best checkpoint on test
@@ -48,7 +49,7 @@ from hclm_jax.networks import transporter
 from hclm_jax.networks.resnet import ResNet43Config
 from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
 from hclm_jax.networks.two_stream import TwoStreamConfig
-from hclm_jax.training import checkpoints, metrics as metrics_lib, presets
+from hclm_jax.training import checkpoints, curves, metrics as metrics_lib, presets
 from hclm_jax.training.presets import PRESETS
 
 METHODS = ("transporter", "two-stream")
@@ -198,9 +199,10 @@ def preset_config(preset: str = "default", task: str = "block-insertion",
     - ``small`` (CPU smoke run): width-4 networks, 2 demos, 20 updates at batch 2, validation
       of 2 episodes every 10 updates, test of 2 episodes.
     - ``cpu`` (a real run on a 2-core CPU, about 20-30 minutes with demos and test): the ``cpu``
-      networks, 10 demos, Adam lr ``CPU_LEARNING_RATE`` (1e-3), batch 1 (Ravens'), 2000 updates (transporter) or 1500 (two-stream,
-      1.5x the cost per update), validation of 20 episodes every 500 updates, test of 100,
-      episodes one at a time (batch 1 is the fastest on CPU).
+      networks, 10 demos, Adam lr ``CPU_LEARNING_RATE`` (1e-3), batch 1 (Ravens'), 2000
+      updates (transporter) or 1500 (two-stream, 1.7x the cost per update), validation of 20
+      episodes every 500 updates, test of 100, episodes one at a time (batch 1 is the fastest
+      on CPU), and the untrained networks on the same test episodes.
     """
     net = network_config(method, preset, clip_weights)
     overrides = {"preset": preset, **overrides}
@@ -696,6 +698,9 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                         f"length {ev['mean_length']:.2f} ({record['eval/wall_s']:.0f} s)")
                 ckpt.save(step, state, {k: v for k, v in record.items() if k.startswith("eval/")})
             writer.write(step, record)
+            if "eval/success_rate" in record:
+                curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
+                                                     f"({config.preset} preset)")
             if out_of_time:
                 break
         bar.close()
@@ -823,6 +828,8 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
         record.update(metrics_lib.flatten("test_untrained", untrained))
     metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir)).write(
         result.steps_done, record)
+    curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
+                                         f"({config.preset} preset)")
     ts = config.network.two_stream
     results = {
         "task": config.task, "method": config.method, "preset": config.preset,

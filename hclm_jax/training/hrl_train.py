@@ -84,7 +84,8 @@ from hclm_jax.env.task import Task
 from hclm_jax.networks import dlan as dlan_lib
 from hclm_jax.networks.dlan import DLANConfig
 from hclm_jax.networks.two_stream import TwoStreamConfig
-from hclm_jax.training import checkpoints, metrics as metrics_lib, presets, seeds as seeds_lib
+from hclm_jax.training import checkpoints, curves, metrics as metrics_lib, presets
+from hclm_jax.training import seeds as seeds_lib
 from hclm_jax.training.presets import PRESETS
 
 Array = jax.Array
@@ -853,6 +854,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, episodes_started, env_steps,
                                    updates), {k: v for k, v in record.items() if k.startswith("eval/")})
         writer.write(epoch, record)
+        curves.write_learning_curve(run_dir, f"{method_name(config, option_name)} on {task_name} "
+                                             f"({config.preset} preset)")
         bar.set_postfix(val_success=f"{ev['success_rate']:.2f}")
         if config.time_budget_s > 0 and time.perf_counter() - t_start > config.time_budget_s:
             stopped_by_time_budget = epoch < hc.epochs
@@ -924,6 +927,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                            "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_json(results_path, results)
+    curves.write_learning_curve(run_dir, f"{results['method']} on {task_name} "
+                                         f"({config.preset} preset)")
     return results
 
 
