@@ -146,8 +146,9 @@ class TrainConfig:
 
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed or evaluated: everything that
-        defines the networks, the optimizer and the data (not the step budget or eval sizes)."""
-        keep = ("task", "method", "network", "bc", "n_demos", "batch_size", "seed")
+        defines the networks, the optimizer and the data (not the step budget or eval sizes),
+        and the preset's name (so that an evaluation of the checkpoint can label its result)."""
+        keep = ("task", "method", "network", "bc", "n_demos", "batch_size", "seed", "preset")
         return {k: checkpoints.to_jsonable(getattr(self, k)) for k in keep}
 
 
