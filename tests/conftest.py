@@ -15,3 +15,24 @@ if os.environ.get("HCLM_TEST_CACHE") == "1":
     runtime.enable_compilation_cache()
 else:
     os.environ["HCLM_JAX_CACHE"] = "off"
+
+
+import gc  # noqa: E402
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_executables():
+    """Free every compiled XLA executable once a test module is done.
+
+    Each XLA:CPU executable holds about six memory mappings of its own until JAX's caches drop
+    it, and a Linux process may hold at most ``vm.max_map_count`` (65530 by default): one pytest
+    process running the whole suite reached that limit around its 177th test, where the next
+    XLA compile died with SIGSEGV (clean-clone CI, twice). A module's own fixtures are torn down
+    before this one (autouse fixtures are set up first), so nothing it still needs is dropped.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
