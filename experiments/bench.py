@@ -3,6 +3,8 @@
     python -m experiments.bench --what env [--batch-sizes 1,16,256] [--blocks 12] [--iters 5]
     python -m experiments.bench --what oracle [--tasks block-insertion,...] [--episodes 100]
         [--batch-size 100]
+    python -m experiments.bench --what train [--presets cpu,default] [--algorithms
+        bc-transporter,bc-two-stream,hclm] [--online-rotations touched,all] [--iters 3]
 
 ``--what env``: primitives/s (one primitive = push or pick&place, settling and the heightmap of
 the result included) and heightmaps/s against batch size, physics steps and simulated seconds
@@ -16,6 +18,9 @@ are printed as a table and appended as JSON lines to ``--out`` if given.
 success rate, mean episode length, episodes/s, demos/s (successful episodes/s) and env-steps/s,
 compile time. Default tasks: all twelve (the cluttered ones are references: the oracle does not
 push).
+
+``--what train``: FLOPs, memory, compile time and updates/s of one BC or HCLM update per preset,
+and the projected H100 wall time of the preset's protocol (``experiments.bench_train``).
 """
 from __future__ import annotations
 
@@ -226,11 +231,13 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--what", choices=["env", "oracle"], default="env", help="what to benchmark")
+    p.add_argument("--what", choices=["env", "oracle", "train"], default="env",
+                   help="what to benchmark")
     p.add_argument("--batch-sizes", default="1,16,256,1024,4096",
                    help="comma-separated batch sizes (default: 1,16,256,1024,4096)")
     p.add_argument("--blocks", type=int, default=12, help="loose 4 cm blocks in the scene (default 12)")
-    p.add_argument("--iters", type=int, default=5, help="timed steps per batch size (default 5)")
+    p.add_argument("--iters", type=int, default=5,
+                   help="timed steps per batch size, or (--what train) timed updates (default 5)")
     p.add_argument("--out", default=None, help="append JSON lines here")
     p.add_argument("--timestep", type=float, default=None,
                    help="physics timestep in s (default: SceneConfig's 0.005; contact solref >= 2 dt)")
@@ -238,7 +245,33 @@ def main(argv=None):
                    help="--what oracle: comma-separated task names (default: all twelve)")
     p.add_argument("--episodes", type=int, default=100, help="--what oracle: test episodes per task")
     p.add_argument("--batch-size", type=int, default=100, help="--what oracle: episodes run at once")
+    p.add_argument("--presets", default="cpu,default", help="--what train: presets (cpu,default)")
+    p.add_argument("--algorithms", default="bc-transporter,bc-two-stream,hclm",
+                   help="--what train: bc-transporter, bc-two-stream, hclm")
+    p.add_argument("--online-rotations", default="touched,all",
+                   help="--what train: HCLM update modes (HRLConfig.online_rotations)")
+    p.add_argument("--h100-share", type=float, default=None,
+                   help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
+    p.add_argument("--env-steps-per-s", type=float, default=None,
+                   help="--what train: env steps/s assumed on the GPU (default 26.8, measured)")
     args = p.parse_args(argv)
+    if args.what == "train":
+        from experiments import bench_train as bt
+
+        try:
+            presets = bt.parse_list(args.presets, ("small", "cpu", "default"), "--presets")
+            algs = bt.parse_list(args.algorithms, bt.ALGORITHMS, "--algorithms")
+            modes = bt.parse_list(args.online_rotations, ("touched", "all"), "--online-rotations")
+        except ValueError as e:
+            p.error(str(e))
+        share = bt.H100_SHARE if args.h100_share is None else args.h100_share
+        rate = bt.ENV_STEPS_PER_S if args.env_steps_per_s is None else args.env_steps_per_s
+        if not 0 < share <= 1 or rate <= 0 or args.iters < 0:
+            p.error("--h100-share must be in (0, 1], --env-steps-per-s > 0 and --iters >= 0")
+        runtime.enable_compilation_cache()
+        bt.run(presets, algs, modes, args.iters, args.out, share=share,
+               env_steps_per_s=rate, record=_record)
+        return
     if args.what == "oracle":
         from hclm_jax.env import tasks
 

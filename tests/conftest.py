@@ -36,3 +36,26 @@ def _release_compiled_executables():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+MAX_MAPPINGS = 45000  # about 70 % of the default vm.max_map_count (65530)
+
+
+def _mappings() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.fixture(autouse=True)
+def _cap_memory_mappings():
+    """A safety valve inside big modules: free the compiled executables before a test when the
+    process already holds ``MAX_MAPPINGS`` mappings (a worker peaked at 42 723 inside
+    tests/test_tasks_b.py with the per-module release alone); the module's fixtures then
+    recompile what they still need."""
+    if _mappings() > MAX_MAPPINGS:
+        jax.clear_caches()
+        gc.collect()
+    yield

@@ -329,3 +329,28 @@ def test_romannet_demo_push_network_updates_with_tpg():
     a = hrl.act(st.variables, jax.random.key(1), obs, 0.0, 0.0, cfg)
     np.testing.assert_allclose(a.q_push_max, jnp.max(jnp.where(dlan.valid_push_mask(dl), q1, -jnp.inf),
                                                     axis=(1, 2, 3)), rtol=1e-5)
+
+
+def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, loss_grad):
+    """``online_rotations="touched"`` (3 of 12 bins online) equals the full computation."""
+    import dataclasses
+    base = make_batch(r_t=0.75)
+    bins = jnp.array([0, 11, K0, 6], jnp.int32)  # wrap-around at both ends, and two others
+    u, v, _ = jax.vmap(lambda k: dlan.image_to_map_pixel(16, 8, k, TINY))(bins)
+    batch = base.replace(push_k=bins, push_u=u.astype(jnp.int32), push_v=v.astype(jnp.int32),
+                          a_high=jnp.array([0, 0, 1, 0], jnp.int32),
+                          r_t=jnp.array([0.75, 0.0, 1.0, -0.5], jnp.float32),
+                          is_random_push=jnp.array([False, True, False, False]))
+    full_cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl, online_rotations="all"))
+    assert CONFIG.hrl.online_rotations == "touched"
+    out = {}
+    for name, cfg in (("touched", CONFIG), ("all", full_cfg)):
+        out[name] = loss_grad(state.params, state.target_params, state.batch_stats, batch,
+                              jnp.int32(3), config=cfg)
+    (g_t, aux_t), (g_a, aux_a) = out["touched"], out["all"]
+    assert _max_abs(g_a) > 0
+    for a, b in zip(jax.tree_util.tree_leaves(g_t), jax.tree_util.tree_leaves(g_a)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6 * _max_abs(g_a))
+    for key in ("priorities", "loss_push", "loss_high", "td_push", "td_high", "q_high"):
+        np.testing.assert_allclose(np.asarray(aux_t[key]), np.asarray(aux_a[key]), rtol=1e-5, atol=1e-6)
+    assert float(aux_t["loss_push"]) > 0

@@ -187,6 +187,43 @@ def _apply(params, batch_stats, obs, config: HRLTrainConfig) -> dlan.DLANOutput:
     return dlan.make_network(config.dlan).apply({"params": params, **batch_stats}, obs)
 
 
+def touched_bins(push_k: Array, n_rotations: int) -> Array:
+    """[B] executed push bins -> [B, 3] bins (k - 1, k, k + 1) mod K: every bin the SEQ target
+    (``q_targets.seq_target``) can give a loss."""
+    k = push_k.astype(jnp.int32)[:, None]
+    return jnp.mod(k + jnp.arange(-1, 2, dtype=jnp.int32)[None], n_rotations)
+
+
+def online_outputs(params, batch_stats, batch: "HRLBatch", config: HRLTrainConfig
+                   ) -> tuple[Array, Array, Array]:
+    """Online DLAN outputs of ``batch.obs_tm1`` that ``hrl_loss`` needs.
+
+    Returns:
+      q_push: [B, K, S, S] push maps; with ``hrl.online_rotations == "touched"`` (and K >= 3)
+        only the bins of ``touched_bins`` are computed and every other bin is 0 (the SEQ mask is
+        0 there, so the loss and its gradient are unchanged).
+      q_high: [B, 2] high-level Q of the unrotated input.
+      q_push_max: [B] max valid push Q over the computed bins (a logged diagnostic).
+    """
+    cfg = config.dlan
+    variables = {"params": params, **batch_stats}
+    module = dlan.make_network(cfg)
+    k_total = cfg.n_rotations
+    if config.hrl.online_rotations == "all" or k_total < 3:
+        out = module.apply(variables, batch.obs_tm1)
+        q_max = jnp.max(dlan.invalid_to(out.q_push, cfg), axis=(1, 2, 3))
+        return out.q_push, out.q_high, q_max
+    bins = touched_bins(batch.push_k, k_total)  # [B, 3]
+    x_rot = dlan.rotate_inputs_for_bins(batch.obs_tm1, bins, cfg)  # [B, 3, S, S, 6]
+    maps = module.apply(variables, x_rot, method="from_rotated").q_push  # [B, 3, S, S]
+    q_high = module.apply(variables, batch.obs_tm1, method="q_high_only")
+    b = maps.shape[0]
+    q_push = jnp.zeros((b, *cfg.map_shape), maps.dtype).at[jnp.arange(b)[:, None], bins].set(maps)
+    valid = dlan.valid_push_mask(cfg)[bins]  # [B, 3, S, S]
+    q_max = jnp.max(jnp.where(valid, maps, -jnp.inf), axis=(1, 2, 3))
+    return q_push, q_high, q_max
+
+
 def _transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, k, u, v, a_high, is_random,
                       r_t, done_t, epoch, *, valid, config: HRLTrainConfig):
     """Losses and TD errors of one transition (unbatched; ``hrl_loss`` vmaps it)."""
@@ -232,12 +269,12 @@ def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
     b = batch.a_high.shape[0]
     chex.assert_shape([batch.a_high, batch.push_k, batch.push_u, batch.push_v,
                        batch.is_random_push, batch.r_t, batch.done_t, batch.weights], (b,))
-    online = _apply(params, batch_stats, batch.obs_tm1, config)
+    online_q_push, online_q_high, q_push_max = online_outputs(params, batch_stats, batch, config)
     target = jax.lax.stop_gradient(_apply(target_params, batch_stats, batch.obs_t, config))
     valid = dlan.valid_push_mask(config.dlan)
     terms = jax.vmap(functools.partial(_transition_terms, valid=valid, config=config),
                      in_axes=(0,) * 11 + (None,))(
-        online.q_push, online.q_high, target.q_push, target.q_high, batch.push_k.astype(jnp.int32),
+        online_q_push, online_q_high, target.q_push, target.q_high, batch.push_k.astype(jnp.int32),
         batch.push_u.astype(jnp.int32), batch.push_v.astype(jnp.int32),
         batch.a_high.astype(jnp.int32), batch.is_random_push, batch.r_t, batch.done_t,
         jnp.asarray(epoch, jnp.int32))
@@ -246,10 +283,9 @@ def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
     loss = jnp.mean(w * (loss_push + loss_high))
     priorities = jax.lax.stop_gradient(
         jnp.where(is_push, jnp.abs(td_push), 0.0) + gate * jnp.abs(td_high))
-    q_push_max = jnp.max(dlan.invalid_to(online.q_push, config.dlan), axis=(1, 2, 3))
     aux = {"priorities": priorities, "td_push": td_push, "td_high": td_high, "gate": gate,
            "loss_push": jnp.mean(w * loss_push), "loss_high": jnp.mean(w * loss_high),
-           "q_high": online.q_high, "q_push_max": jax.lax.stop_gradient(q_push_max),
+           "q_high": online_q_high, "q_push_max": jax.lax.stop_gradient(q_push_max),
            "is_push": is_push}
     return loss, aux
 

@@ -18,6 +18,7 @@ HIGH_LEVEL_PUSH = 0
 HIGH_LEVEL_PICK_PLACE = 1
 NUM_HIGH_LEVEL_ACTIONS = 2
 HIGH_LEVEL_MODES = ("learned", "implicit-greedy", "alternating")  # ``HRLConfig.high_level``
+ONLINE_ROTATIONS = ("touched", "all")  # ``HRLConfig.online_rotations``
 
 SEQNormalisation = Literal["peak1", "paper"]
 SEQ_NORMALISATIONS = ("peak1", "paper")
@@ -223,6 +224,14 @@ class HRLConfig:
         push branch trains on the same kind of data as HCLM's. ``"alternating"`` (the high
         level of the RoManNet-demo baseline, paper V-B): pick&place on even steps, push on odd
         steps, in training and test; no high-level Q is learned. Paper's method: "learned".
+      online_rotations: which push rotations the update's ONLINE forward/backward pass computes
+        (``hrl.online_outputs``). ``"touched"`` (default, ours): only the bins the SEQ loss can
+        touch, the executed bin k and its neighbours k -+ 1 (3 of K = 12 rotated copies per
+        transition), plus one encoder pass of the unrotated input for the high-level head; the
+        loss, its gradient and the priorities equal those of ``"all"`` (every bin, as DLAN's
+        forward gives them) to float tolerance (tests/test_hrl_update.py), at about a third of
+        the FLOPs and activation memory. The logged ``train/q_push_max`` is then the maximum
+        over the computed bins only. With K < 3 both modes compute every bin.
     """
 
     gamma: float = 0.5
@@ -243,6 +252,7 @@ class HRLConfig:
     use_tsus: bool = True
     use_seq: bool = True
     high_level: str = "learned"
+    online_rotations: str = "touched"
 
     @property
     def effective_seq(self) -> SEQConfig:
@@ -259,6 +269,8 @@ class HRLConfig:
     def __post_init__(self):
         _require(self.high_level in HIGH_LEVEL_MODES, "high_level", self.high_level,
                  f"one of {HIGH_LEVEL_MODES}")
+        _require(self.online_rotations in ONLINE_ROTATIONS, "online_rotations",
+                 self.online_rotations, f"one of {ONLINE_ROTATIONS}")
         for name in ("use_tsus", "use_seq"):
             _require(isinstance(getattr(self, name), bool), name, getattr(self, name), "a bool")
         _require(_is_real(self.gamma) and 0 <= self.gamma < 1, "gamma", self.gamma, "a float in [0, 1)")

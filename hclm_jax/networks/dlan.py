@@ -177,6 +177,20 @@ def rotate_inputs(x: Array, config: DLANConfig) -> Array:
     return jnp.concatenate([xp[:, None], rotated], axis=1)
 
 
+def rotate_inputs_for_bins(x: Array, bins: Array, config: DLANConfig) -> Array:
+    """[B, H, W, 6], bins [B, N] int -> [B, N, S, S, 6]: the copies of ``rotate_inputs`` for the
+    given push bins only (bin 0 exactly the padded input)."""
+    xp = pad_to_square(x, config)
+    fill = jnp.asarray(OUTSIDE_VALUE, x.dtype)
+    angles = push_frame_angles(config.n_rotations)[bins]  # [B, N]
+
+    def one(im, a, k):
+        rot = image_ops.rotate_many(im, a, None, config.rotation_order, fill)
+        return jnp.where((k == 0)[:, None, None, None], im[None], rot)
+
+    return jax.vmap(one)(xp, angles, bins)
+
+
 class HighLevelHead(nn.Module):
     """High-level branch: (RGB [B, h, w, C1], depth [B, h', w', C2] bottlenecks) -> [B, 2]."""
 
