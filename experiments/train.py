@@ -90,6 +90,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"unknown method {args.method!r}; valid methods: {', '.join(methods)}")
     if args.clip_weights is not None and args.method not in ("two-stream",) + HRL_METHODS:
         p.error("--clip-weights applies to --method two-stream, hclm or romannet-demo only")
+    if args.clip_weights is not None:
+        _check_clip_weights(p, args.clip_weights)
     if args.task.startswith(tasks.CLUTTERED_PREFIX) and args.method in BC_METHODS:
         p.error(f"--method {args.method} trains pick/place by BC on clean tasks; got {args.task!r}")
     if args.ablation is not None and args.method != "hclm":
@@ -100,6 +102,17 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.method in HRL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     return args
+
+
+def _check_clip_weights(p: argparse.ArgumentParser, path: str) -> None:
+    """Read and convert ``--clip-weights`` before any work (a second for RN50), so that a missing
+    or wrong file is one clear line and leaves no run directory behind."""
+    from hclm_jax.networks import clip_rn50
+
+    try:
+        clip_rn50.load_trunk_variables(path)
+    except (OSError, ValueError) as e:
+        p.error(f"--clip-weights: {e} (leave out --clip-weights to train without CLIP)")
 
 
 def _budget_s(args) -> float | None:
