@@ -233,11 +233,9 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                        seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
                        exploration=ExplorationConfig(push_epsilon_decay_epochs=3.0),
                        replay=ReplayConfig(buffer_size=2000, batch_size=4, min_size=8))
-        return dataclasses.replace(
-            HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=1, obs_stride=stride,
-                       pick_place_checkpoint=pick_place_checkpoint, compare_pick_place_only=True),
-            **{k: v for k, v in overrides.items() if v is not None})
-    if preset == "small":
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=1, obs_stride=stride,
+                          pick_place_checkpoint=pick_place_checkpoint, compare_pick_place_only=True)
+    elif preset == "small":
         stride = 4
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
                                                    rgb_width=4, decoder_width=4, depth_width=4),
