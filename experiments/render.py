@@ -123,19 +123,7 @@ def policy_episode(checkpoint, task_name, seed):
     seed = int(seeds.test_seeds(1)[0]) if seed is None else seed
     reset_keys, policy_keys = rollout.episode_keys(np.array([seed]))
     if hrl_train.is_hclm_checkpoint(checkpoint):
-        import json
-
-        root = hrl_train.checkpoints.checkpoint_root(checkpoint)
-        saved = json.loads((root.parent / hrl_train.RESULTS_FILE).read_text())
-        task_name = task_name or saved["task"]
-        state_, config, _ = hrl_train.load_train_state(root, "best")
-        option = saved.get("pick_place_option", "")
-        if option.startswith(hrl_train.ORACLE):
-            policy = hrl_train.ORACLE
-        else:
-            config = hrl_train.dataclasses.replace(
-                config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
-            policy, _ = hrl_train._resolve_pick_place(task_name, config, None)
+        state_, config, _, task_name, policy, _ = hrl_train.load_run(checkpoint, task_name)
         rt = hrl_train._runtime_for(task_name, config, policy)
         b = config.num_envs
         state = rt.reset(jnp.repeat(reset_keys, b, axis=0))

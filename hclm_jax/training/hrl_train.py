@@ -939,6 +939,37 @@ def is_hclm_checkpoint(path) -> bool:
     return isinstance(saved, dict) and "train" in saved and "num_envs" in saved
 
 
+def load_run(run_dir: str | os.PathLike, task_name: str | None = None, step: int | str = "best"):
+    """A saved HCLM run, ready to act: (train state, config, checkpoint meta, task name, the
+    pick&place option (policy or "oracle"), its description).
+
+    The run's ``results.json`` names the task (the default ``task_name``) and the option (the
+    scripted oracle, or the BC run it was trained with, loaded here). ``task_name`` must share
+    the run's clean task.
+    Raises:
+      checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
+      ValueError: ``task_name`` has another clean task.
+    """
+    root = checkpoints.checkpoint_root(Path(run_dir))
+    results_path = root.parent / RESULTS_FILE
+    if not results_path.exists():
+        raise checkpoints.CheckpointError(
+            f"{results_path} is missing: evaluate a finished HCLM run (its results.json names "
+            "the task and the pick&place option), or finish it with --resume")
+    saved = json.loads(results_path.read_text())
+    task_name = task_name or saved["task"]
+    if clean_task_name(task_name) != clean_task_name(saved["task"]):
+        raise ValueError(f"{run_dir} was trained on {saved['task']!r}; its option cannot run "
+                         f"{task_name!r}")
+    state, config, meta = load_train_state(root, step)
+    option = saved.get("pick_place_option", "")
+    if option.startswith(ORACLE):
+        return state, config, meta, task_name, ORACLE, option
+    config = dataclasses.replace(config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
+    policy, option = _resolve_pick_place(task_name, config, None)
+    return state, config, meta, task_name, policy, option
+
+
 def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None, episodes: int = 100,
                  step: int | str = "best", split: str = "test",
                  n_additional: int | None = None) -> dict:
@@ -962,26 +993,9 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     """
     from hclm_jax.env import tasks
 
-    run_dir = Path(run_dir)
-    root = checkpoints.checkpoint_root(run_dir)
-    results_path = root.parent / RESULTS_FILE
-    if not results_path.exists():
-        raise checkpoints.CheckpointError(
-            f"{results_path} is missing: evaluate a finished HCLM run (its results.json names "
-            "the task and the pick&place option), or finish it with --resume")
-    saved = json.loads(results_path.read_text())
     task_obj = task_name if isinstance(task_name, Task) else None
-    task_name = task_obj.name if task_obj is not None else (task_name or saved["task"])
-    if clean_task_name(task_name) != clean_task_name(saved["task"]):
-        raise ValueError(f"{run_dir} was trained on {saved['task']!r}; its option cannot run "
-                         f"{task_name!r}")
-    state, config, meta = load_train_state(root, step)
-    option = saved.get("pick_place_option", "")
-    if option.startswith(ORACLE):
-        policy = ORACLE
-    else:
-        config = dataclasses.replace(config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
-        policy = None
+    state, config, meta, task_name, policy, option = load_run(
+        run_dir, task_obj.name if task_obj is not None else task_name, step)
     cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
     if n_additional is not None and (task_obj is not None or not cluttered):
         raise ValueError("n_additional applies to named cluttered tasks only")
@@ -991,8 +1005,6 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
         task_cfg = tasks.config_with_clutter(task_name, n_additional)
         task = task_name if n_additional is None else tasks.make(task_name, task_cfg)
         n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
-    if policy is None:
-        policy, option = _resolve_pick_place(task_name, config, None)
     rt = _runtime_for(task, config, policy)
     split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
     ev = evaluate(rt, state.variables, split_seeds)
