@@ -98,6 +98,7 @@ ValuedPickPlacePolicy = Callable[[Array, EnvState], tuple[Action, Array, Array]]
 CPU_OBS_STRIDE = 4
 CPU_EPOCHS = 6
 CPU_EPISODES_PER_EPOCH = 20
+CPU_LEARNING_RATE = 1e-3  # DLAN's Adam step size at the ``cpu`` preset (preset_config)
 BEST_METRIC = "eval/success_rate"
 RESULTS_FILE = "results.json"
 ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
@@ -211,8 +212,11 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
       test; sizes measured in docs/design-notes.md "cpu preset"): DLAN on the heightmap
       subsampled by ``CPU_OBS_STRIDE`` (80 x 40, 12.5 mm pixels) with widths 16 (high level 64),
       one world, ``CPU_EPOCHS`` epochs x ``CPU_EPISODES_PER_EPOCH`` episodes, 10 validation
-      episodes per epoch, 100 test episodes, replay 2000, batch 4 from 8 transitions on, TSUS
-      tau = 2 epochs, push epsilon annealed over 3 epochs, target period 50 updates; SEQ's
+      episodes per epoch, 100 test episodes, replay 2000, batch 4 from 8 transitions on, Adam
+      lr ``CPU_LEARNING_RATE`` (1e-3) and 2 updates per env step (lr 1e-4 and 1 update per
+      step validated at 0 % in every epoch: the high level never learned to pick; session 6's
+      run with these values validated at 60 % after epoch 3), TSUS tau = 1 epoch (5 of the 6
+      epochs in stage two), push epsilon annealed over 3 epochs, target period 50 updates; SEQ's
       pixel constants scaled to the coarser pixels (k_x 2, k_y 1, sigma 1 / 0.5: the same 2.5 cm
       by 1 cm region as the paper-scale 8 / 3 at 3.125 mm).
     """
@@ -228,7 +232,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                                                    depth_width=width),
                         image_shape=(h // stride, w // stride), high_width=4 * width,
                         high_hidden=4 * width)
-        hc = HRLConfig(tau=2, epochs=CPU_EPOCHS, episodes_per_epoch=CPU_EPISODES_PER_EPOCH,
+        hc = HRLConfig(tau=1, learning_rate=CPU_LEARNING_RATE, updates_per_step=2,
+                       epochs=CPU_EPOCHS, episodes_per_epoch=CPU_EPISODES_PER_EPOCH,
                        validation_episodes=10, test_episodes=100, target_update_period=50,
                        seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
                        exploration=ExplorationConfig(push_epsilon_decay_epochs=3.0),
