@@ -2,7 +2,7 @@
 
     python -m experiments.evaluate --task block-insertion --checkpoint DIR [--episodes N]
         [--step best|latest|K] [--split test|validation] [--batch-size B] [--out FILE]
-        [--policy option|pp-random-push] [--n-additional K]
+        [--policy option|pp-random-push|pp-object-push] [--n-additional K]
 
 DIR is a run directory, its ``checkpoints/`` directory or one ``step_*`` directory. Runs N
 greedy episodes (default 100) on the test seeds, prints the success rate and mean episode length
@@ -11,7 +11,9 @@ A missing or corrupt checkpoint exits 1 with a message; bad arguments exit 2.
 
 Baselines of the paper's Table II from a clean task's BC run: ``--task cluttered-X`` with the
 default ``--policy option`` is Pick&Place-only; ``--policy pp-random-push`` alternates that
-option with random pushes (Pick&Place+Random push, ``hclm_jax.training.baselines``).
+option with pushes from uniformly random pixels and directions (Pick&Place+Random push,
+``hclm_jax.training.baselines``); ``--policy pp-object-push`` starts those pushes on object
+pixels only (this project's variant before session 6).
 
 An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
 own pick&place option; ``--n-additional K`` changes the number of grey cubes (6..16) for the
@@ -41,9 +43,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--split", default="test", choices=("test", "validation"))
     p.add_argument("--batch-size", type=positive_int, default=50, help="episodes run at once")
     p.add_argument("--out", default=None, help="JSON file to write")
-    p.add_argument("--policy", default="option", choices=("option", "pp-random-push"),
+    p.add_argument("--policy", default="option",
+                   choices=("option", "pp-random-push", "pp-object-push"),
                    help="option: the saved pick&place policy alone (default); pp-random-push: "
-                        "it alternated with random pushes (paper's Pick&Place+Random push)")
+                        "it alternated with pushes from uniformly random pixels and directions "
+                        "(paper's Pick&Place+Random push); pp-object-push: the same with pushes "
+                        "starting on object pixels only")
     p.add_argument("--n-additional", type=positive_int, default=None,
                    help="grey cubes in a cluttered task (6..16; default: the task's 6)")
     p.add_argument("--progress", action="store_true", help="progress bar over episodes")
@@ -89,8 +94,9 @@ def main(argv=None) -> int:
         from hclm_jax.training import baselines, rollout
 
         policy = bc_train.params_policy(agent.config)
-        if args.policy == "pp-random-push":
-            policy = baselines.alternating_policy(policy)
+        if args.policy in ("pp-random-push", "pp-object-push"):
+            start = "uniform" if args.policy == "pp-random-push" else "objects"
+            policy = baselines.alternating_policy(policy, push_start=start)
         res = rollout.run_episodes(Env(_task(args)), policy, split_seeds, batch,
                                    progress_bar=args.progress, params=agent.variables)
         out = bc_train.summarize_episodes(res.success, res.length,

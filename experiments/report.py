@@ -63,6 +63,7 @@ TRANSPORTER_100_DEMOS = {"block-insertion": 100, "place-red-in-green": 100}
 RAVENS_ORACLE = {"block-insertion": 100, "place-red-in-green": 100, "align-box-corner": 100,
                  "packing-boxes": 100, "stack-block-pyramid": 90}
 METHOD_NAMES = {"pp-only": "Pick&Place-only", "pp-random-push": "Pick&Place+Random push",
+                "pp-object-push": "Pick&Place+object-pixel push (ours, not the paper's)",
                 "romannet": "RoManNet", "romannet-demo": "RoManNet-demo", "hclm": "HCLM"}
 CLUTTERED = "cluttered-"
 
@@ -113,7 +114,8 @@ def collect_runs(roots) -> list[dict]:
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
-                    base = "pp-random-push" if d.get("policy") == "pp-random-push" else "pp-only"
+                    base = {"pp-random-push": "pp-random-push",
+                            "pp-object-push": "pp-object-push"}.get(d.get("policy"), "pp-only")
                     method = base if method == "two-stream" else f"{base} ({method})"
                 out.append({"kind": "evaluate", "method": method, "task": d["task"],
                             "success": d["success_rate"], "length": d.get("mean_length"),
@@ -157,6 +159,8 @@ def table_cluttered(runs) -> list[str]:
              "| --- | --- | --- | --- | --- |"]
     for task in PAPER_TABLE_II["hclm"]:
         for method, name in METHOD_NAMES.items():
+            if method not in PAPER_TABLE_II:  # our variants have no paper row
+                continue
             paper = PAPER_TABLE_II[method][task]
             mine = [r for r in runs if r["task"] == task and r["method"] == method]
             if not mine:

@@ -4,6 +4,7 @@ import types
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from hclm_jax import workspace
 from hclm_jax.env.env import PICK_PLACE, PUSH, Action
@@ -17,13 +18,26 @@ def _state(steps, height):
 def test_random_push_starts_on_objects():
     height = jnp.zeros((32, 16)).at[10:12, 3:5].set(0.04)
     for i in range(20):
-        a = baselines.random_push(jax.random.key(i), height)
+        a = baselines.random_push(jax.random.key(i), height, start="objects")
         r, c = np.asarray(a.p0)
         assert int(a.primitive) == PUSH and 10 <= r < 12 and 3 <= c < 5
         assert 0 <= int(a.rot) < workspace.PUSH_ROTATIONS
     # No object: any pixel of the image.
-    a = baselines.random_push(jax.random.key(0), jnp.zeros((32, 16)))
+    a = baselines.random_push(jax.random.key(0), jnp.zeros((32, 16)), start="objects")
     assert 0 <= int(a.p0[0]) < 32 and 0 <= int(a.p0[1]) < 16
+
+
+def test_random_push_is_uniform_over_the_image_by_default():
+    """The paper's "random pushing": start pixels cover the image, objects or not."""
+    height = jnp.zeros((32, 16)).at[10:12, 3:5].set(0.04)
+    p0 = np.stack([np.asarray(baselines.random_push(jax.random.key(i), height).p0)
+                   for i in range(200)])
+    on_object = (p0[:, 0] >= 10) & (p0[:, 0] < 12) & (p0[:, 1] >= 3) & (p0[:, 1] < 5)
+    assert on_object.mean() < 0.1  # 4 of 512 pixels
+    assert len({tuple(p) for p in p0}) > 150
+    assert p0[:, 0].min() < 4 and p0[:, 0].max() > 27 and p0[:, 1].min() < 2 and p0[:, 1].max() > 13
+    with pytest.raises(ValueError, match="start must be one of"):
+        baselines.random_push(jax.random.key(0), height, start="edges")
 
 
 def test_alternating_policy_picks_on_even_steps_and_pushes_otherwise():
@@ -34,7 +48,7 @@ def test_alternating_policy_picks_on_even_steps_and_pushes_otherwise():
     def option(valid):
         return lambda params, key, state: (pp_action, jnp.asarray(valid))
 
-    pol = baselines.alternating_policy(option(True))
+    pol = baselines.alternating_policy(option(True), push_start="objects")
     a0, v0 = pol(None, jax.random.key(0), _state(0, height))
     assert bool(v0) and int(a0.primitive) == PICK_PLACE and int(a0.rot) == 17
     np.testing.assert_array_equal(a0.p1, [3, 4])
