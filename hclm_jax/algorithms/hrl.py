@@ -5,7 +5,10 @@ Module-level, pure and jittable (brax / purejaxrl style; bind the config with
 
 - ``init_train_state(key, config, example_obs)``: ``HRLTrainState`` (online and target DLAN
   params, frozen CLIP batch statistics, Adam state with the CLIP trunk frozen, step).
-- ``hrl_loss(params, target_params, batch_stats, batch, epoch, config)``: loss, aux.
+- ``hrl_loss(params, target_params, batch_stats, batch, epoch, config)``: loss, aux. Its online
+  pass (``online_outputs``) computes, by default (``HRLConfig.online_rotations="touched"``), only
+  the 3 push rotations the SEQ loss can touch (``touched_bins``) and the high-level head; the
+  target pass runs all K rotations of o_t without gradient.
 - ``update_step(state, batch, epoch, config)``: one gradient step, the hard target update and
   new replay priorities (jitted, ``config`` static).
 - ``act(variables, key, obs, epsilon_high, epsilon_push, config)``: batched epsilon-greedy
