@@ -84,7 +84,7 @@ def _checks(env, max_penetration: float):
         finite = (jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
                   & jnp.all(jnp.isfinite(state.obs.height)))
         contact = d._impl.contact
-        depth = jnp.where(contact.dist.size > 0, -jnp.min(contact.dist, initial=jnp.inf), 0.0)
+        depth = jnp.maximum(-jnp.min(contact.dist, initial=jnp.inf), 0.0)  # 0 with no contact
         return {"nonfinite": ~finite, "physics_failed": state.info["physics_failed"],
                 "fell_through": jnp.sum(in_play & (pos[:, 2] < FELL_Z)),
                 "left_workspace": jnp.sum(in_play & outside),
@@ -116,6 +116,7 @@ def fuzz_task(name: str, primitives: int, batch: int, seed: int = 0, ray_every: 
 
     from hclm_jax.env import env as E
     from hclm_jax.env import tasks
+    from hclm_jax.training import rollout
 
     env = E.Env(tasks.make(name))
     benv = E.BatchedEnv(env)
@@ -123,8 +124,7 @@ def fuzz_task(name: str, primitives: int, batch: int, seed: int = 0, ray_every: 
     key = jax.random.PRNGKey(seed)
     key, k = jax.random.split(key)
     state = benv.reset(jax.random.split(k, batch))
-    fresh = jax.jit(lambda m, new, old: jax.tree.map(
-        lambda a, b: jax.numpy.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old))
+    fresh = jax.jit(rollout._select)  # per world: the new episode where the old one ended
     counts = {k: 0 for k in FAILURES + ("clipped", "episodes_ended")}
     worst_depth, ray_share, n_steps, t0 = 0.0, [], 0, time.perf_counter()
     while n_steps * batch < primitives:

@@ -213,7 +213,7 @@ def online_outputs(params, batch_stats, batch: "HRLBatch", config: HRLTrainConfi
     module = dlan.make_network(cfg)
     k_total = cfg.n_rotations
     if config.hrl.online_rotations == "all" or k_total < 3:
-        out = module.apply(variables, batch.obs_tm1)
+        out = _apply(params, batch_stats, batch.obs_tm1, config)
         q_max = jnp.max(dlan.invalid_to(out.q_push, cfg), axis=(1, 2, 3))
         return out.q_push, out.q_high, q_max
     bins = touched_bins(batch.push_k, k_total)  # [B, 3]
