@@ -25,6 +25,7 @@ import json
 import sys
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from hclm_jax import overrides as hclm_overrides
 from experiments.cli_types import non_negative_int, positive_float, positive_int
 
 BC_METHODS = ("transporter", "two-stream")
@@ -80,6 +81,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="stop each training phase (BC updates; HCLM epochs) early after this many "
                         "minutes, validate and checkpoint, then test as usual (default: no limit)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the run's typed config after the preset and the flags "
+                        "above, dotted: BC e.g. bc.learning_rate=3e-4, steps=3000; HCLM e.g. "
+                        "train.hrl.replay.batch_size=8, train.hrl.gamma=0.9 (repeatable; "
+                        "--list-settings prints every key)")
+    p.add_argument("--list-settings", action="store_true",
+                   help="print the settable keys of this --method's config and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
     if args.task not in tasks.names():
@@ -101,7 +109,22 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--option-checkpoint applies to --method hclm with --options bc only")
     if args.method in HRL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
+    _check_settings(p, args)
     return args
+
+
+def _check_settings(p: argparse.ArgumentParser, args) -> None:
+    """Apply ``--set`` to the run's config once before any work, so that an unknown key or a bad
+    value is one clear line (exit 2) and leaves no run directory behind."""
+    from hclm_jax import overrides
+
+    try:
+        cfg = _bc_config(args) if args.method in BC_METHODS else _hrl_config(args, "checkpoint")
+    except overrides.OverrideError as e:
+        p.error(f"--set: {e}")
+    if args.list_settings:
+        print("\n".join(overrides.field_paths(cfg)))
+        p.exit(0)
 
 
 def _check_clip_weights(p: argparse.ArgumentParser, path: str) -> None:
@@ -132,11 +155,27 @@ def _bc_config(args):
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
     if args.learning_rate is not None:
         cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
+    cfg = hclm_overrides.apply(cfg, args.settings)
     # Keep chunking valid for any --steps/--eval-every: chunks divide both.
     log_every = math.gcd(math.gcd(cfg.log_every, cfg.steps), cfg.eval_every)
     eval_every = min(cfg.eval_every, cfg.steps)
     eval_every -= eval_every % log_every
     return dataclasses.replace(cfg, log_every=log_every, eval_every=max(eval_every, log_every))
+
+
+def _hrl_config(args, pick_place_checkpoint):
+    """The HCLMConfig of an HRL run: preset, flags, ablation, method, then ``--set``; the same
+    steps as ``hrl_train.run_pipeline``."""
+    from hclm_jax.training import hrl_train
+
+    cfg = hrl_train.preset_config(args.preset, pick_place_checkpoint, args.clip_weights,
+                                  progress=not args.no_progress, seed=args.seed,
+                                  time_budget_s=_budget_s(args))
+    cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
+                             validation_episodes=args.eval_episodes,
+                             learning_rate=args.learning_rate,
+                             **hrl_train.ABLATIONS.get(args.ablation, {}))
+    return hclm_overrides.apply(hrl_train.as_method(cfg, args.method), args.settings)
 
 
 def run_bc(args) -> int:
@@ -170,14 +209,8 @@ def run_hrl(args) -> int:
     progress = not args.no_progress
     ablation = hrl_train.ABLATIONS.get(args.ablation, {})
     if args.options == "oracle":
-        cfg = hrl_train.preset_config(args.preset, None, args.clip_weights, progress=progress,
-                                      seed=args.seed, time_budget_s=_budget_s(args))
-        cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
-                                 validation_episodes=args.eval_episodes,
-                                 learning_rate=args.learning_rate, **ablation)
-        cfg = hrl_train.as_method(cfg, args.method)
-        results = hrl_train.run_hclm(args.task, cfg, run_dir, pick_place_policy="oracle",
-                                     resume=args.resume)
+        results = hrl_train.run_hclm(args.task, _hrl_config(args, None), run_dir,
+                                     pick_place_policy="oracle", resume=args.resume)
     else:
         results = hrl_train.run_pipeline(
             args.task, args.preset, run_dir=run_dir, data_dir=args.data_dir,
@@ -186,7 +219,7 @@ def run_hrl(args) -> int:
             time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args), **ablation,
             pick_place_checkpoint=args.option_checkpoint,
             validation_episodes=args.eval_episodes, learning_rate=args.learning_rate,
-            method=args.method)
+            method=args.method, settings=args.settings)
     print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
                                                   "test_mean_episode_length", "test_episodes",
                                                   "best_epoch", "epochs", "stopped_by_time_budget",

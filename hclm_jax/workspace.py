@@ -31,6 +31,10 @@ CENTER_XY = (0.5 * (X_BOUNDS[0] + X_BOUNDS[1]), 0.5 * (Y_BOUNDS[0] + Y_BOUNDS[1]
 PICK_ROTATIONS = 1
 PLACE_ROTATIONS = 36
 PUSH_ROTATIONS = 12
+# High-level actions (the primitives the high-level policy chooses among): push, pick&place.
+HIGH_LEVEL_PUSH = 0
+HIGH_LEVEL_PICK_PLACE = 1
+NUM_HIGH_LEVEL_ACTIONS = 2
 
 # Network input normalisation (Ravens' statistics; DESIGN section 2).
 COLOR_MEAN = 0.18877631

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from hclm_jax import workspace
-from hclm_jax.algorithms import q_targets
-from hclm_jax.networks import dlan, two_stream
+from hclm_jax.networks import dlan, push_frame, two_stream
 from hclm_jax.networks.grconvnet import GRConvNet, GRConvNetConfig
 from hclm_jax.networks.two_stream import TwoStreamConfig
 
@@ -93,7 +92,7 @@ def test_high_level_sees_only_the_unrotated_input(tiny):
     np.testing.assert_allclose(only, jax.jit(net.apply)(v, x).q_high, rtol=1e-5, atol=1e-6)
 
 
-def test_push_frames_follow_q_targets_convention():
+def test_push_frames_follow_the_push_frame_convention():
     # A single tall pixel in the image lands, in rotated copy k, where image_to_map_pixel says.
     row, col = 5, 12
     x = jnp.zeros((1, 32, 16, 6)).at[0, row, col, 3].set(100.0)
@@ -114,8 +113,8 @@ def test_push_frames_follow_q_targets_convention():
     assert valid.shape == (12, 32, 32) and int(valid[0].sum()) == 32 * 16
     np.testing.assert_array_equal(valid[0, :, 8:24], True)
     assert bool(jnp.all(valid.sum(axis=(1, 2)) >= 0.9 * 32 * 16))
-    # Same angle as q_targets.push_frame_angle.
-    np.testing.assert_allclose(dlan.push_frame_angles(12), q_targets.push_frame_angle(jnp.arange(12), 12))
+    # Same angle as push_frame.push_frame_angle.
+    np.testing.assert_allclose(dlan.push_frame_angles(12), push_frame.push_frame_angle(jnp.arange(12), 12))
 
 
 def test_grconvnet_shapes():

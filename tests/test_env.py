@@ -21,6 +21,11 @@ class _TestTask(BlocksTask):
         # The last object is a free block: a pick on bare table must not weld it (regression).
         self.pool = (("stacking_base", 1), ("block", 16))
 
+    def failed(self, scene, pstate, goal):
+        # B0 plays the target: the task fails once it leaves the workspace.
+        from hclm_jax.env.task import free_objects_left_workspace
+        return free_objects_left_workspace(scene, pstate, [B0])
+
 
 @pytest.fixture(scope="module")
 def sim():
@@ -118,6 +123,19 @@ def test_push_through_a_stack_lowers_the_top_block(sim):
     assert _pose(env, st2, B1)[0][2] < 0.03
     # STP reward: progress did not fall and the push lowered an object -> W(push) = 0.75.
     assert float(st2.reward) == pytest.approx(0.75)
+
+
+def test_push_that_shoves_the_target_off_the_workspace_is_penalised(sim):
+    """It lowers the block (it falls off the table), but it fails the task: the reward is
+    ``EnvConfig.task_failure_reward``, not W(push), and the episode ends."""
+    env, reset_to, step = sim
+    st = reset_to(_layout(env, {B0: (0.72, 0.0, BLOCK_Z, 0.0)}))
+    assert not bool(st.done)
+    st2 = step(st, E.Action.make(E.PUSH, _px(0.66, 0.0), (0, 0), 0))  # +x, towards the edge
+    assert _pose(env, st2, B0)[0][0] > ws.X_BOUNDS[1]
+    assert bool(st2.info["task_failed"]) and bool(st2.done) and not bool(st2.success)
+    assert not bool(st2.info["action_succeeded"])
+    assert float(st2.reward) == pytest.approx(env.config.task_failure_reward) == pytest.approx(-1.0)
 
 
 def test_same_key_same_result(sim):

@@ -11,6 +11,8 @@ import pytest
 
 from hclm_jax import workspace
 from hclm_jax.algorithms import q_targets as qt
+from hclm_jax.env.reward import stp_reward
+from hclm_jax.networks import push_frame
 from hclm_jax.algorithms.hrl_config import (HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, HRLConfig,
                                             ReplayConfig, SEQConfig)
 
@@ -23,8 +25,8 @@ def _seq_jit(k, u, v, r, max_q, done, shape, gamma, config):
     return qt.seq_target(k, u, v, r, max_q, done, map_shape=shape, gamma=gamma, config=config)
 
 
-_to_map = jax.jit(qt.image_to_push_map, static_argnums=(3, 4))
-_to_image = jax.jit(qt.push_map_to_image, static_argnums=(3, 4))
+_to_map = jax.jit(push_frame.image_to_push_map, static_argnums=(3, 4))
+_to_image = jax.jit(push_frame.push_map_to_image, static_argnums=(3, 4))
 
 
 def _seq(k, u, v, r, max_q, done, shape, gamma, config):
@@ -52,7 +54,7 @@ def test_huber_values():
     (0.5, 0.5, False, False, 0.0),     # failed pick&place
 ])
 def test_stp_reward_cases(p_tm1, p_t, is_push, success, expected):
-    r = qt.stp_reward(F(p_tm1), F(p_t), jnp.bool_(is_push), jnp.bool_(success))
+    r = stp_reward(F(p_tm1), F(p_t), jnp.bool_(is_push), jnp.bool_(success))
     assert r.dtype == jnp.float32
     np.testing.assert_allclose(r, expected, rtol=1e-6)
 
@@ -129,9 +131,9 @@ def test_push_frame_geometry():
     # 3 pixels along the push differ by (0, +3) in the map.
     k = jnp.arange(12, dtype=jnp.int32)
     theta = np.asarray(workspace.bin_to_angle(np.arange(12), 12))
-    angle = qt.push_frame_angle(k, 12)
-    a = qt.rotate_pixel(jnp.full(12, 4.0), jnp.full(12, 4.0), angle, shape)
-    b = qt.rotate_pixel(4.0 + 3.0 * np.sin(theta), 4.0 + 3.0 * np.cos(theta), angle, shape)
+    angle = push_frame.push_frame_angle(k, 12)
+    a = push_frame.rotate_pixel(jnp.full(12, 4.0), jnp.full(12, 4.0), angle, shape)
+    b = push_frame.rotate_pixel(4.0 + 3.0 * np.sin(theta), 4.0 + 3.0 * np.cos(theta), angle, shape)
     np.testing.assert_allclose(b[0] - a[0], 0.0, atol=1e-5)
     np.testing.assert_allclose(b[1] - a[1], 3.0, atol=1e-5)
     # Round trip image -> map -> image on the pixels that stay inside (non-square too).
@@ -239,7 +241,7 @@ def test_seq_target_k12_neighbours_and_vmap():
     np.testing.assert_allclose(target[0, 11], 0.5 * target[0, 0], rtol=1e-6)
     # Off-centre pixel in bin 5: neighbour anchors are the executed pixel rotated by -+30 deg.
     for nb, sign in [(6, 1), (4, -1)]:
-        au, av = qt.rotate_pixel(2, 6, -sign * math.pi / 6, (9, 9))
+        au, av = push_frame.rotate_pixel(2, 6, -sign * math.pi / 6, (9, 9))
         au, av = int(np.floor(float(au) + 0.5)), int(np.floor(float(av) + 0.5))
         assert float(mask[2, nb, au, av]) == 1.0
         assert float(target[2, nb, au, av]) == pytest.approx(0.5 * 0.75, rel=1e-6)  # done: no bootstrap

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hclm_jax import workspace as ws
-from hclm_jax.algorithms.q_targets import stp_reward
+from hclm_jax.env.reward import stp_reward
 from hclm_jax.env import env as E
 from hclm_jax.env import tasks
 from hclm_jax.env.tasks import block_stacking, clutter, packing_boxes, stack_block_pyramid as P

@@ -14,9 +14,8 @@ import dataclasses
 import math
 from typing import Literal
 
-HIGH_LEVEL_PUSH = 0
-HIGH_LEVEL_PICK_PLACE = 1
-NUM_HIGH_LEVEL_ACTIONS = 2
+from hclm_jax.workspace import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, NUM_HIGH_LEVEL_ACTIONS  # noqa: F401 (re-exported)
+
 HIGH_LEVEL_MODES = ("learned", "implicit-greedy", "alternating")  # ``HRLConfig.high_level``
 ONLINE_ROTATIONS = ("touched", "all")  # ``HRLConfig.online_rotations``
 
@@ -206,6 +205,9 @@ class HRLConfig:
         whether it uses a target network.
       push_reward_weight: W(push) of the STP reward. Paper: 0.75.
       pick_place_reward_weight: W(pick&place) of the STP reward. Paper: 1.0.
+      task_failure_reward: reward of a step that makes the task unrecoverable (a target left the
+        workspace), in place of STP's. Ours (the paper gives none): -1.0, see
+        ``EnvConfig.task_failure_reward``.
       seq: SEQ constants.
       exploration: epsilon schedules.
       replay: prioritized replay.
@@ -246,6 +248,7 @@ class HRLConfig:
     target_update_period: int = 100
     push_reward_weight: float = 0.75
     pick_place_reward_weight: float = 1.0
+    task_failure_reward: float = -1.0
     seq: SEQConfig = dataclasses.field(default_factory=SEQConfig)
     exploration: ExplorationConfig = dataclasses.field(default_factory=ExplorationConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
@@ -286,6 +289,8 @@ class HRLConfig:
         for name in ("push_reward_weight", "pick_place_reward_weight"):
             value = getattr(self, name)
             _require(_is_real(value) and value > 0, name, value, "a float > 0")
+        _require(_is_real(self.task_failure_reward) and self.task_failure_reward <= 0,
+                 "task_failure_reward", self.task_failure_reward, "a float <= 0")
         for name, kind in (("seq", SEQConfig), ("exploration", ExplorationConfig),
                            ("replay", ReplayConfig)):
             value = getattr(self, name)

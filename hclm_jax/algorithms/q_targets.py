@@ -1,27 +1,14 @@
 """HCLM's Q-learning targets and losses as pure functions of one transition (rlax style).
 
-Paper sections IV-D (STP reward), IV-E (SEQ) and IV-F (high-level target, TSUS, Huber loss).
+Paper sections IV-E (SEQ) and IV-F (high-level target, TSUS, Huber loss).
 Every function takes ONE transition (``_tm1`` = the step acted in, ``_t`` = the next step) and
 returns unbatched values; callers ``jax.vmap`` over the batch. Targets are wrapped in
 ``jax.lax.stop_gradient``. Shapes are checked with chex when traced.
 
-Push-map frame (how SEQ's region maps to pixels)
-------------------------------------------------
-Pixel coordinates are read in the world view: column v is world x (right), row u is world y (up);
-``workspace`` fixes that row u <-> y and column v <-> x. A rotation by ``+rho`` is
-counter-clockwise in this view, about the centre ``((H - 1) / 2, (W - 1) / 2)`` of the array
-being rotated (pixel indices name pixel centres): the content at pixel p moves to
-``c + Rot(rho) (p - c)`` (``rotate_pixel``).
-
-DLAN's push Q map for angle bin k of K is computed on the observation rotated by
-``push_frame_angle(k, K) = -2 pi k / K``, so that a push in world direction ``2 pi k / K``
-(``workspace.bin_to_angle``) runs along **+v** (increasing column) in map k. On an array shown
-with row 0 at the top (the usual image display, which mirrors world y), this is a rotation by
-``+2 pi k / K`` counter-clockwise on screen. The maps are NOT rotated back: ``q_push[k, u, v]``
-is the value of the push whose start lands at pixel (u, v) of rotated map k; the helpers
-``image_to_push_map`` and ``push_map_to_image`` convert between image and map-k pixels
-(nearest pixel). If DLAN pads the observation (e.g. 320x160 to 320x320) before rotating, the
-shape passed here is the padded map's, and image pixels are offset by the padding.
+SEQ's region in the push maps
+-----------------------------
+The push maps' frames (which image pixel each map pixel shows) are defined in
+``hclm_jax.networks.push_frame``, beside the network that computes the maps.
 
 In map k the SEQ region of the executed pixel (u, v) is the axis-aligned rectangle
 ``rows u - k_y .. u + k_y, columns v - k_x .. v`` (x in [-k_x, 0] is the column offset, behind the
@@ -42,12 +29,9 @@ import jax
 import jax.numpy as jnp
 
 from hclm_jax.algorithms.hrl_config import SEQConfig
+from hclm_jax.networks.push_frame import rotate_pixel, round_half_up
 
 Array = jax.Array
-
-
-def _round_half_up(x: Array) -> Array:
-    return jnp.floor(x + 0.5).astype(jnp.int32)
 
 
 def huber_loss(x: Array, delta: float = 1.0) -> Array:
@@ -65,29 +49,6 @@ def huber_loss(x: Array, delta: float = 1.0) -> Array:
     quadratic = jnp.minimum(abs_x, delta)
     linear = abs_x - quadratic
     return 0.5 * quadratic**2 + delta * linear
-
-
-def stp_reward(progress_tm1: Array, progress_t: Array, is_push: Array, success: Array,
-               push_weight: float = 0.75, pick_place_weight: float = 1.0) -> Array:
-    """Stepwise Task Progression reward R_t (paper section IV-D, eq. R_t).
-
-    ``R = d`` if ``d = progress_t - progress_tm1 < 0``, else ``W(a) * success`` with
-    W = ``push_weight`` (paper 0.75) for a push and ``pick_place_weight`` (paper 1) for a
-    pick&place. Success of a push: it lowered at least one object; of a pick&place: it
-    completed the next subtask (decided by the environment).
-
-    Args:
-      progress_tm1: [] task progress before the action, in [0, 1].
-      progress_t: [] task progress after it.
-      is_push: [] bool, the high-level action was push.
-      success: [] bool, the action succeeded.
-    Returns:
-      [] float32 reward.
-    """
-    chex.assert_rank([progress_tm1, progress_t, is_push, success], 0)
-    delta = jnp.asarray(progress_t, jnp.float32) - jnp.asarray(progress_tm1, jnp.float32)
-    weight = jnp.where(is_push, push_weight, pick_place_weight).astype(jnp.float32)
-    return jnp.where(delta < 0, delta, weight * jnp.asarray(success, jnp.float32))
 
 
 def reward_gate(r_t: Array) -> Array:
@@ -180,63 +141,6 @@ def high_level_loss(q_tm1: Array, a_tm1: Array, r_t: Array, done_t: Array, q_t: 
 # ---------------------------------------------------------------------------------------------
 
 
-def rotate_pixel(u: Array, v: Array, theta: Array, shape: tuple[int, int]) -> tuple[Array, Array]:
-    """Where pixel (u, v) of an [H, W] array lands when the array is rotated by ``theta``.
-
-    Rotation counter-clockwise in the world view (v = x right, u = y up) about the array centre
-    ``((H - 1) / 2, (W - 1) / 2)``; no rounding, no clipping.
-
-    Args:
-      u, v: row and column, any (equal) shape, int or float.
-      theta: radians, broadcastable against u.
-      shape: (H, W) of the array.
-    Returns:
-      (u', v') float32 arrays.
-    """
-    cu = 0.5 * (shape[0] - 1)
-    cv = 0.5 * (shape[1] - 1)
-    dx = jnp.asarray(v, jnp.float32) - cv
-    dy = jnp.asarray(u, jnp.float32) - cu
-    cos, sin = jnp.cos(theta), jnp.sin(theta)
-    return cu + sin * dx + cos * dy, cv + cos * dx - sin * dy
-
-
-def push_frame_angle(k: Array, num_rotations: int) -> Array:
-    """Rotation (radians, CCW in the world view) applied to the observation for push bin k: -2 pi k / K.
-
-    With it, a push in world direction ``workspace.bin_to_angle(k, K)`` runs along +v in map k.
-    """
-    return -jnp.asarray(k, jnp.float32) * (2.0 * math.pi / num_rotations)
-
-
-def _nearest_inside(u: Array, v: Array, shape: tuple[int, int]) -> tuple[Array, Array, Array]:
-    ui, vi = _round_half_up(u), _round_half_up(v)
-    inside = (ui >= 0) & (ui < shape[0]) & (vi >= 0) & (vi < shape[1])
-    return ui, vi, inside
-
-
-def image_to_push_map(u: Array, v: Array, k: Array, num_rotations: int,
-                      shape: tuple[int, int]) -> tuple[Array, Array, Array]:
-    """Pixel of rotated push map k showing image pixel (u, v) (nearest; map and image share ``shape``).
-
-    Returns:
-      (u_k, v_k, inside): int32 pixel and bool, True where it lies inside the map.
-    """
-    uk, vk = rotate_pixel(u, v, push_frame_angle(k, num_rotations), shape)
-    return _nearest_inside(uk, vk, shape)
-
-
-def push_map_to_image(u_k: Array, v_k: Array, k: Array, num_rotations: int,
-                      shape: tuple[int, int]) -> tuple[Array, Array, Array]:
-    """Image pixel shown at pixel (u_k, v_k) of rotated push map k (nearest): the push's start pixel.
-
-    Returns:
-      (u, v, inside): int32 pixel and bool, True where it lies inside the image.
-    """
-    u, v = rotate_pixel(u_k, v_k, -push_frame_angle(k, num_rotations), shape)
-    return _nearest_inside(u, v, shape)
-
-
 # ---------------------------------------------------------------------------------------------
 # SEQ push target (paper section IV-E, eqs. Filter, Y_t^u, delta_t^u) and the push loss.
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +204,7 @@ def seq_target(k_tm1: Array, u_tm1: Array, v_tm1: Array, r_t: Array, max_q_t: Ar
     # Anchor of each map's region: the executed pixel moved into map j's frame.
     bin_step = jnp.where(is_next, 1, jnp.where(is_prev, -1, 0)).astype(jnp.float32)
     au, av = rotate_pixel(u_tm1, v_tm1, -bin_step * (2.0 * math.pi / num_k), (height, width))
-    au, av = _round_half_up(au), _round_half_up(av)
+    au, av = round_half_up(au), round_half_up(av)
 
     rows = jnp.arange(height, dtype=jnp.int32)[None, :, None]
     cols = jnp.arange(width, dtype=jnp.int32)[None, None, :]

@@ -27,7 +27,7 @@ from flax import struct
 from mujoco import mjx
 
 from hclm_jax import workspace as ws
-from hclm_jax.algorithms.q_targets import stp_reward
+from hclm_jax.env.reward import stp_reward
 from hclm_jax.env import heightmap, kinematics, layout, physics, primitives
 from hclm_jax.env.scene import Scene, SceneConfig, build_scene
 from hclm_jax.env.task import Task
@@ -46,6 +46,11 @@ class EnvConfig:
       success_threshold: progress above this ends the episode as a success (DESIGN: 0.99).
       push_reward_weight: W(push) of the STP reward (paper section IV-D: 0.75).
       pick_place_reward_weight: W(pick&place) of the STP reward (paper: 1).
+      task_failure_reward: the reward of an action that makes the task unrecoverable (a target
+        object left the workspace: ``Task.failed``), in place of the STP reward (ours; the
+        paper gives no value: -1 is STP's largest regress, the whole task lost). Without it a
+        push that shoves the target off the table "lowered an object" and earned +0.75, and
+        the push option learned to do that (docs/design-notes.md "Task failure reward").
       guard_max_speed: an object faster than this (m/s) marks the physics as failed.
       guard_max_distance: an object farther than this (m) from the origin marks it failed.
     """
@@ -55,6 +60,7 @@ class EnvConfig:
     success_threshold: float = 0.99
     push_reward_weight: float = 0.75
     pick_place_reward_weight: float = 1.0
+    task_failure_reward: float = -1.0
     guard_max_speed: float = 10.0
     guard_max_distance: float = 5.0
 
@@ -259,9 +265,11 @@ class Env:
         the table at the end of the lift, m), lowered (a push lowered some object),
         ik_error (worst IK error on the path, m), physics_steps, action_clipped, physics_failed
         (non-finite or exploded state: ends the episode), task_failed (unrecoverable),
-        action_succeeded (push: lowered an object; pick&place: progress went up).
+        action_succeeded (push: lowered an object; pick&place: progress went up; never on a
+        step that failed the task).
         The STP reward (paper section IV-D) is ``progress_t - progress_tm1`` when progress fell,
-        else W(a) if the action succeeded, else 0.
+        else W(a) if the action succeeded, else 0; a step that fails the task (a target left the
+        workspace) gets ``EnvConfig.task_failure_reward`` instead.
         """
         return self._step(state, action, trace=False)
 
@@ -287,12 +295,13 @@ class Env:
         failed = self._physics_failed(pstate)
         progress = jnp.asarray(self.task.progress(self.scene, pstate, state.fields, state.goal), jnp.float32)
         is_push = action.primitive == PUSH
-        ok = jnp.where(is_push, res.lowered, progress > state.progress)
+        task_failed = self.task.failed(self.scene, pstate, state.goal)
+        ok = jnp.where(is_push, res.lowered, progress > state.progress) & ~task_failed
         reward = stp_reward(state.progress, progress, is_push, ok,
                             self.config.push_reward_weight, self.config.pick_place_reward_weight)
+        reward = jnp.where(task_failed, jnp.float32(self.config.task_failure_reward), reward)
         success = progress > self.config.success_threshold
         steps = state.steps + 1
-        task_failed = self.task.failed(self.scene, pstate, state.goal)
         done = success | (steps >= self.task.max_steps) | task_failed | failed
         info = {
             "picked": res.picked, "placed": res.placed, "lowered": res.lowered,

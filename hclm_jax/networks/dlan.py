@@ -12,19 +12,19 @@ encoder; ResNet43_8s depth stream) is shared by two branches:
   layers give Q(push), Q(pick&place) (index order ``hrl_config.HIGH_LEVEL_PUSH = 0``,
   ``HIGH_LEVEL_PICK_PLACE = 1``).
 
-Push-map frame (the frame of ``q_push``; conventions of ``algorithms.q_targets``)
+Push-map frame (the frame of ``q_push``; conventions of ``networks.push_frame``)
 -------------------------------------------------------------------------------
 1. The [H, W] observation (320 x 160) is padded to an S x S square (S = ``padded_side``,
    default max(H, W) = 320) with ``transporter.OUTSIDE_VALUE`` (black table at height 0):
    ``top = (S - H) // 2`` rows above, ``left = (S - W) // 2`` columns to the left (0 and 80 for
    the defaults), so image pixel (row, col) is padded pixel (row + top, col + left).
 2. Map k (k = 0 .. K-1) is computed on the padded square rotated about its centre
-   ((S - 1) / 2, (S - 1) / 2) by ``q_targets.push_frame_angle(k, K) = -2 pi k / K``
+   ((S - 1) / 2, (S - 1) / 2) by ``push_frame.push_frame_angle(k, K) = -2 pi k / K``
    (``image_ops.rotate``, bilinear); map 0 is the padded observation itself. A push in world
    direction ``workspace.bin_to_angle(k, K)`` runs along +column in map k.
 3. The maps are NOT rotated back and NOT cropped: ``q_push[b, k, u, v]`` ([B, K, S, S]) is the
    value of a push in direction bin k starting at the point shown at pixel (u, v) of rotated map
-   k. ``map_to_image_pixel`` gives its image pixel (``q_targets.push_map_to_image`` on the S x S
+   k. ``map_to_image_pixel`` gives its image pixel (``push_frame.push_map_to_image`` on the S x S
    shape, minus the padding offset); ``image_to_map_pixel`` the inverse (nearest pixels). Map
    pixels that show padding (outside the image) are invalid pushes: ``valid_push_mask``.
    ``q_targets.seq_target`` and ``exploration.select_push`` take these maps as they are, with
@@ -47,9 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from hclm_jax import workspace
-from hclm_jax.algorithms import q_targets
-from hclm_jax.algorithms.hrl_config import NUM_HIGH_LEVEL_ACTIONS
-from hclm_jax.networks import image_ops, two_stream
+from hclm_jax.networks import image_ops, push_frame, two_stream
 from hclm_jax.networks.grconvnet import GRConvNet, GRConvNetConfig, rgbd_input
 from hclm_jax.networks.resnet import KERNEL_INIT, ConvBlock
 from hclm_jax.networks.transporter import OUTSIDE_VALUE
@@ -163,7 +161,7 @@ def pad_to_square(x: Array, config: DLANConfig) -> Array:
 
 def push_frame_angles(n_rotations: int) -> Array:
     """[K] rotations applied to the padded observation for each push bin (``push_frame_angle``)."""
-    return q_targets.push_frame_angle(jnp.arange(n_rotations), n_rotations)
+    return push_frame.push_frame_angle(jnp.arange(n_rotations), n_rotations)
 
 
 def rotate_inputs(x: Array, config: DLANConfig) -> Array:
@@ -207,7 +205,7 @@ class HighLevelHead(nn.Module):
         x = ConvBlock((self.width,) * 3, 1, True, self.dtype, name="conv_block")(x)
         x = jnp.mean(x.astype(jnp.float32), axis=(1, 2))
         x = nn.relu(nn.Dense(self.hidden, kernel_init=KERNEL_INIT, name="fc1")(x))
-        return nn.Dense(NUM_HIGH_LEVEL_ACTIONS, kernel_init=KERNEL_INIT, name="fc2")(x)
+        return nn.Dense(workspace.NUM_HIGH_LEVEL_ACTIONS, kernel_init=KERNEL_INIT, name="fc2")(x)
 
 
 class DLAN(nn.Module):
@@ -266,10 +264,10 @@ class GRConvPushNet(nn.Module):
         b, k, s0, s1, c = x_rot.shape
         q = self.push(rgbd_input(x_rot.reshape(b * k, s0, s1, c)))
         return DLANOutput(q_push=q.reshape(b, k, s0, s1).astype(jnp.float32),
-                          q_high=jnp.zeros((b, NUM_HIGH_LEVEL_ACTIONS), jnp.float32))
+                          q_high=jnp.zeros((b, workspace.NUM_HIGH_LEVEL_ACTIONS), jnp.float32))
 
     def q_high_only(self, x: Array) -> Array:
-        return jnp.zeros((x.shape[0], NUM_HIGH_LEVEL_ACTIONS), jnp.float32)
+        return jnp.zeros((x.shape[0], workspace.NUM_HIGH_LEVEL_ACTIONS), jnp.float32)
 
 
 def make_network(config: DLANConfig) -> nn.Module:
@@ -307,7 +305,7 @@ def map_to_image_pixel(k: Array, u: Array, v: Array, config: DLANConfig
     """
     (top, _), (left, _) = config.padding
     side = config.side
-    pu, pv, _ = q_targets.push_map_to_image(u, v, k, config.n_rotations, (side, side))
+    pu, pv, _ = push_frame.push_map_to_image(u, v, k, config.n_rotations, (side, side))
     row, col = pu - top, pv - left
     h, w = config.image_shape
     inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
@@ -320,7 +318,7 @@ def image_to_map_pixel(row: Array, col: Array, k: Array, config: DLANConfig
     inside the S x S map."""
     (top, _), (left, _) = config.padding
     side = config.side
-    return q_targets.image_to_push_map(jnp.asarray(row) + top, jnp.asarray(col) + left, k,
+    return push_frame.image_to_push_map(jnp.asarray(row) + top, jnp.asarray(col) + left, k,
                                        config.n_rotations, (side, side))
 
 

@@ -66,13 +66,13 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import workspace
+from hclm_jax import overrides as overrides_lib, workspace
 from hclm_jax.algorithms import exploration, hrl
 from hclm_jax.algorithms.hrl import HRLBatch, HRLTrainConfig, HRLTrainState
 from hclm_jax.algorithms.hrl_config import (HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, TPG_CONFIG,
@@ -452,7 +452,8 @@ class _Runtime:
         self.option_arg = pick_place_policy  # what the caller passed (cache check)
         hc = config.hrl
         env_cfg = EnvConfig(push_reward_weight=hc.push_reward_weight,
-                            pick_place_reward_weight=hc.pick_place_reward_weight)
+                            pick_place_reward_weight=hc.pick_place_reward_weight,
+                            task_failure_reward=hc.task_failure_reward)
         task = tasks.make(task_name) if isinstance(task_name, str) else task_name
         self.env = Env(task, env_cfg)
         self.batched = BatchedEnv(self.env)
@@ -1082,7 +1083,7 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
                  pick_place_checkpoint: str | None = None,
                  bc_run_dir: str | os.PathLike | None = None,
                  bc_time_budget_s: float | None = None, method: str = "hclm",
-                 **overrides) -> dict:
+                 settings: Sequence[str] = (), **overrides) -> dict:
     """Demos (if missing) -> two-stream BC of the clean task (if missing) -> HCLM (or another
     method of ``HRL_METHODS``, ``as_method``) -> test.
 
@@ -1097,6 +1098,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
         when it has no ``results.json``.
       bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
       bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
+      settings: dotted ``KEY=VALUE`` overrides of the HCLM config (``hclm_jax.overrides``,
+        ``experiments.train --set``), applied last.
       overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
         ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq``, ``high_level``,
         ``learning_rate`` (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
@@ -1122,5 +1125,5 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
     if overrides:
         raise ValueError(f"unknown overrides {sorted(overrides)}")
     cfg = preset_config(preset, pick_place_checkpoint, clip_weights, progress=progress, **top)
-    cfg = as_method(with_hrl(cfg, **hrl_kw), method)
+    cfg = overrides_lib.apply(as_method(with_hrl(cfg, **hrl_kw), method), settings)
     return run_hclm(task_name, cfg, run_dir or f"runs/{task_name}-{method}", resume=resume)
