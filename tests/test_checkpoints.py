@@ -147,3 +147,25 @@ def test_missing_corrupt_and_mismatched_checkpoints_fail_clearly(tmp_path):
     (tmp_path / "ck" / "config.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="corrupt"):
         checkpoints.load_config(tmp_path / "ck")
+
+
+
+def test_after_a_failed_restore_only_closed_loop_callbacks_are_dropped(monkeypatch):
+    """Issue 15: a checkpoint with corrupt data chunks (a cpu-preset BC run, every chunk file of
+    one step flipped) printed the error and then ~1 300 ``RuntimeError: Event loop is closed``
+    tracebacks through ``sys.unraisablehook``, from orbax's reads still running when the failure
+    closed their asyncio loop. After a failed restore those, and only those, are dropped."""
+    import sys
+    import types
+
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(str(u.exc_value)))
+    checkpoints._drop_closed_loop_callbacks()
+    checkpoints._drop_closed_loop_callbacks()  # idempotent: one wrapper, not a chain
+    assert getattr(sys.unraisablehook, "_drops_closed_loop", False)
+    unraisable = lambda e: types.SimpleNamespace(exc_value=e, exc_type=type(e), exc_traceback=None,
+                                                 err_msg=None, object=None)
+    sys.unraisablehook(unraisable(RuntimeError("Event loop is closed")))
+    sys.unraisablehook(unraisable(RuntimeError("something else")))
+    sys.unraisablehook(unraisable(ValueError("Event loop is closed")))
+    assert seen == ["something else", "Event loop is closed"]

@@ -29,3 +29,30 @@ def test_clip_weights_with_the_transporter_are_refused(capsys):
         train.parse_args(["--task", "block-insertion", "--method", "transporter",
                           "--clip-weights", "x.npz"])
     assert "applies to --method two-stream" in capsys.readouterr().err
+
+
+def test_building_a_scene_prints_no_warning_the_user_cannot_act_on(capfd):
+    """MuJoCo's empty-prefix warning (the UR5e is attached unprefixed on purpose) is dropped,
+    from both its Python warning and its C callback; other MuJoCo warnings still pass."""
+    import warnings
+
+    import mujoco
+
+    from hclm_jax.env import scene, tasks
+    from hclm_jax.env.env import Env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any Python warning fails the test
+        Env(tasks.make("block-insertion"))
+    out, err = capfd.readouterr()
+    assert "WARNING" not in out + err and "prefix" not in out + err
+    seen = []
+    mujoco.set_mju_user_warning(seen.append)
+    try:
+        with scene._no_empty_prefix_warning():
+            handler = mujoco.get_mju_user_warning()  # what MuJoCo's C warnings now call
+            handler(scene._EMPTY_PREFIX + " may prevent ...")
+            handler("something else")
+    finally:
+        mujoco.set_mju_user_warning(None)
+    assert seen == ["something else"]

@@ -14,7 +14,9 @@ Geom groups: 0 table and mat, 1 objects (rendered), 2 visual markers (rendered),
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import sys
 import warnings
 from pathlib import Path
 from typing import Sequence
@@ -164,8 +166,7 @@ def build_scene(pool: Sequence[tuple[str, int]], config: SceneConfig | None = No
     spec.option.ls_iterations = config.ls_iterations
     if config.robot:
         robot = mujoco.MjSpec.from_file(str(MJCF_DIR / "ur5e.xml"))
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+        with _no_empty_prefix_warning():
             spec.attach(robot, frame=spec.worldbody.add_frame(), prefix="")
 
     templates = [name for name, count in pool for _ in range(count)]
@@ -217,14 +218,41 @@ def build_scene(pool: Sequence[tuple[str, int]], config: SceneConfig | None = No
             data=[float(round(config.contact_points_per_free_box * n_contact_boxes) + 8)],
         )
 
-    with warnings.catch_warnings():
-        # The robot is attached without a name prefix on purpose (its names are the joint names).
-        warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+    with _no_empty_prefix_warning():
         mj_model = spec.compile()
     ids = _make_ids(mj_model, templates, names, park, config)
     _set_weld_identity(mj_model, ids)
     model = mjx.put_model(mj_model, impl="jax")
     return Scene(mj_model=mj_model, model=model, ids=ids, config=config, pool=pool)
+
+
+
+_EMPTY_PREFIX = "Attaching a spec with an empty prefix"
+
+
+@contextlib.contextmanager
+def _no_empty_prefix_warning():
+    """Drop MuJoCo's empty-prefix warning, which the user cannot act on: the robot is attached
+    without a name prefix on purpose (its names are the joint names). MuJoCo raises it both as a
+    Python warning and through its C warning callback (printed as "WARNING: ..."); every other
+    warning passes through unchanged."""
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(message: str) -> None:
+        if _EMPTY_PREFIX in message:
+            return
+        if previous is not None:
+            previous(message)
+        else:
+            print(f"WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_EMPTY_PREFIX)
+            yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def _rest_height(child: mujoco.MjSpec) -> float:

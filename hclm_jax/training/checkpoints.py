@@ -25,6 +25,7 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import time
 import types
 import typing
@@ -156,6 +157,25 @@ def checkpoint_root(directory: str | os.PathLike) -> Path:
 
 
 # -- manager -------------------------------------------------------------------------------------
+
+def _drop_closed_loop_callbacks() -> None:
+    """After a failed restore, drop the ``RuntimeError: Event loop is closed`` that each of
+    orbax's still-running tensorstore reads raises when it reports back to the asyncio loop the
+    failure already closed (about a thousand tracebacks through ``sys.unraisablehook`` for one
+    corrupt checkpoint). Every other unraisable exception still reaches the previous hook."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_drops_closed_loop", False):
+        return
+
+    def hook(unraisable):
+        exc = unraisable.exc_value
+        if isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed":
+            return
+        previous(unraisable)
+
+    hook._drops_closed_loop = True
+    sys.unraisablehook = hook
+
 
 def _step_dir(root: Path, step: int) -> Path:
     return root / f"{STEP_PREFIX}{step:08d}"
@@ -290,6 +310,7 @@ class CheckpointManager:
         try:
             state = self._checkpointer.restore(path / STATE_DIR, abstract)
         except Exception as e:
+            _drop_closed_loop_callbacks()
             raise CheckpointError(f"cannot restore checkpoint {path} (corrupt, or saved with a "
                                   f"different network/optimizer structure): {e}") from e
         # Host (NumPy) leaves come back as saved whatever the target says: check them here.
