@@ -56,3 +56,17 @@ def test_building_a_scene_prints_no_warning_the_user_cannot_act_on(capfd):
     finally:
         mujoco.set_mju_user_warning(None)
     assert seen == ["something else"]
+
+
+def test_a_broken_dataset_is_one_line_and_leaves_no_run_directory(tmp_path, capsys):
+    bad = tmp_path / "data" / "block-insertion-2"
+    bad.mkdir(parents=True)
+    (bad / "episode_0.npz").write_bytes(b"not a dataset")
+    run_dir = tmp_path / "runs" / "bi"
+    rc = train.main(["--task", "block-insertion", "--preset", "small", "--data-dir",
+                     str(tmp_path / "data"), "--run-dir", str(run_dir), "--no-progress"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "is not a complete hclm-demos dataset" in err and "Traceback" not in err
+    assert not run_dir.exists() and not (tmp_path / "runs").exists()
+    assert (bad / "episode_0.npz").read_bytes() == b"not a dataset"  # nothing written is lost

@@ -800,9 +800,9 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     results_path = run_dir / "results.json"
     if results_path.exists() and not resume:
         raise FileExistsError(f"{results_path} exists; choose another run directory or --resume")
-    run_dir.mkdir(parents=True, exist_ok=True)
     dataset = load_or_collect_demos(config, Path(dataset_path), demo_batch_size, progress)
     data = transitions_from_dataset(dataset, config.n_demos)
+    run_dir.mkdir(parents=True, exist_ok=True)  # after the data: a bad dataset leaves no run dir
     evaluate = evaluator_factory(config.task, config.rollout_batch_size)
     train = make_train(config, data, run_dir, evaluate_fn=evaluate, resume=resume,
                        progress=progress)
@@ -844,7 +844,8 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
         "clip_weights_used": bool(config.method == "two-stream" and ts.use_clip),
         "clip_weights": ts.clip_weights if config.method == "two-stream" and ts.use_clip else None,
         "device": runtime.device_description(),
-        "wall_time_s": time.perf_counter() - t0, "train_wall_time_s": result.wall_time,
+        **metrics_lib.timing_fields(time.perf_counter() - t0, metrics_lib.last_wall_time(run_dir),
+                                    result.wall_time),
         "resumed_from_step": result.resumed_from,
         "config": checkpoints.to_jsonable(config),
     }

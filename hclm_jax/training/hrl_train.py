@@ -901,8 +901,6 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         "pick_place_option": option_name,
         "obs_stride": config.obs_stride,
         "device": runtime_lib.device_description(),
-        # The run's wall time over all its sessions (resumes included), and this session's.
-        "wall_time_s": writer.wall_time(), "session_wall_time_s": time.perf_counter() - t_start,
         "config": checkpoints.to_jsonable(config),
     }
     pp_only = None
@@ -929,6 +927,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     if not ts_cfg.use_clip:
         results["note"] = ("no CLIP weights: DLAN's RGB stream is the lighter encoder trained from "
                            "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
+    results.update(metrics_lib.timing_fields(time.perf_counter() - t_start, writer.wall_time()))
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_json(results_path, results)
     curves.write_learning_curve(run_dir, f"{results['method']} on {task_name} "

@@ -79,6 +79,27 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
     return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
 
 
+TIMING_FIELDS = {
+    "wall_time_s": "this command, start to results.json: demo collection, compilation, training, "
+                   "validation and test (= command_wall_time_s)",
+    "command_wall_time_s": "this command, start to results.json (the same as wall_time_s)",
+    "run_wall_time_s": "the run's clock in metrics.jsonl: every session of the run, resumes "
+                       "included, from the first training step to the last record",
+    "train_wall_time_s": "BC only: the training loop (updates and validation), resumes included",
+}
+
+
+def timing_fields(command_s: float, run_s: float, train_s: float | None = None) -> dict:
+    """The timings of a results.json, each named for what it measures (``TIMING_FIELDS``, which
+    is written beside them as ``timings``)."""
+    out = {"wall_time_s": float(command_s), "command_wall_time_s": float(command_s),
+           "run_wall_time_s": float(run_s)}
+    if train_s is not None:
+        out["train_wall_time_s"] = float(train_s)
+    out["timings"] = {k: TIMING_FIELDS[k] for k in out}
+    return out
+
+
 def last_wall_time(path: str | os.PathLike) -> float:
     """Wall time of the last record (0 if none): the offset of a resumed run's writer."""
     records = read_metrics(path)
