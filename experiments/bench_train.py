@@ -95,7 +95,7 @@ def bench_bc(method: str, preset: str, iters: int, assumptions: dict) -> dict:
             "p0": jnp.full((n, 2), 40, jnp.int32), "p1": jnp.full((n, 2), 80, jnp.int32),
             "rot": jnp.zeros((n,), jnp.int32)}
     state = bc_train.abstract_train_state(nets)
-    update = jax.jit(functools.partial(bc_train._sampled_update, nets, cfg.bc, cfg.batch_size))
+    update = jax.jit(functools.partial(bc_train.sampled_update, nets, cfg.bc, cfg.batch_size))
     key = jax.random.key(0)
     compiled, lower_s, compile_s = _compile(update, state, data, key)
     row = {"what": "train", "algorithm": f"bc-{method}", "preset": preset,
@@ -127,7 +127,7 @@ def _hrl_batch(tc: hrl.HRLTrainConfig, b: int) -> hrl.HRLBatch:
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict) -> dict:
     config = hrl_train.preset_config(preset)
     config = hrl_train.with_hrl(config, online_rotations=online_rotations)
-    tc = hrl_train._static_train_config(config)
+    tc = hrl_train.static_train_config(config)
     hc = config.hrl
     b = hc.replay.batch_size
     batch = _hrl_batch(tc, b)

@@ -22,13 +22,12 @@ generalization test of the paper's Table III (trained with 6).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
-from experiments.cli_types import non_negative_int, positive_int
+from experiments.cli_types import positive_int
 
 
 
@@ -131,7 +130,9 @@ def _write(path: Path, result: dict) -> None:
     """Write ``result`` as JSON to ``path`` (a new name if it exists: nothing is overwritten)."""
     if path.exists():
         path = path.with_name(f"{path.stem}-{int(time.time())}{path.suffix}")
-    path.write_text(json.dumps(result, indent=2))
+    from hclm_jax.training import checkpoints
+
+    checkpoints.write_json(path, result)
     print(f"wrote {path}")
 
 

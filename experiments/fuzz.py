@@ -124,7 +124,7 @@ def fuzz_task(name: str, primitives: int, batch: int, seed: int = 0, ray_every: 
     key = jax.random.PRNGKey(seed)
     key, k = jax.random.split(key)
     state = benv.reset(jax.random.split(k, batch))
-    fresh = jax.jit(rollout._select)  # per world: the new episode where the old one ended
+    fresh = jax.jit(rollout.select_worlds)  # per world: the new episode where the old one ended
     counts = {k: 0 for k in FAILURES + ("clipped", "episodes_ended")}
     worst_depth, ray_share, n_steps, t0 = 0.0, [], 0, time.perf_counter()
     while n_steps * batch < primitives:

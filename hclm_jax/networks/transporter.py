@@ -37,6 +37,7 @@ logits over pixels x rotations, [B, R, H, W] (softmax over all R*H*W entries: ``
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import flax.linen as nn
 import jax
@@ -50,6 +51,7 @@ from hclm_jax.networks.two_stream import TwoStreamConfig, TwoStreamFCN
 
 BACKBONES = ("resnet43", "two_stream")
 CORRELATIONS = ("conv", "fft")
+CORRELATION_PRECISIONS = {"highest": jax.lax.Precision.HIGHEST, "default": jax.lax.Precision.DEFAULT}
 # Normalised [R, G, B, h, h, h] of raw colour 0 at height 0 (NumPy: no JAX work on import).
 OUTSIDE_VALUE = (tuple(float(a) for a in workspace.normalize_color(np.zeros(3, np.uint8)))
                  + (float(workspace.normalize_height(np.zeros((), np.float32))),) * 3)
@@ -75,6 +77,9 @@ class TransporterConfig:
         of the padded key and query, ``cross_correlate_fft``; equal to float32 rounding and
         about 100x fewer FLOPs at crop 32, which is what makes a 2-core CPU preset possible:
         docs/design-notes.md). Ours.
+      correlation_precision: ``jax.lax.Precision`` of the "conv" correlation: "highest" (exact
+        float32, Ravens' numerics) or "default" (the backend's fast path: TF32 / bfloat16 passes
+        on GPUs); ``presets.correlation_precision`` picks it per backend. Ours.
       downsample: the networks run at ``image_shape / downsample``: the input is average-pooled
         by ``downsample`` x ``downsample``, and the logits are bilinearly resized back to
         ``image_shape`` (so labels, actions and losses stay in heightmap pixels). ``crop_size``
@@ -93,6 +98,7 @@ class TransporterConfig:
     feature_dim: int = 3
     rotation_order: int = 1
     correlation: str = "conv"
+    correlation_precision: str = "highest"
     downsample: int = 1
 
     @property
@@ -108,6 +114,9 @@ class TransporterConfig:
         if self.correlation not in CORRELATIONS:
             raise ValueError(f"TransporterConfig.correlation must be one of {CORRELATIONS}, got "
                              f"{self.correlation!r}")
+        if self.correlation_precision not in CORRELATION_PRECISIONS:
+            raise ValueError(f"TransporterConfig.correlation_precision must be one of "
+                             f"{CORRELATION_PRECISIONS}, got {self.correlation_precision!r}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if len(self.image_shape) != 2 or min(self.image_shape) < 1:
@@ -131,7 +140,8 @@ def make_fcn(config: TransporterConfig, out_dim: int, fusion: str, name: str) ->
     return TwoStreamFCN(config.two_stream, out_dim, fusion, name=name)
 
 
-def cross_correlate(key: jax.Array, query: jax.Array, out_hw, offset: int) -> jax.Array:
+def cross_correlate(key: jax.Array, query: jax.Array, out_hw, offset: int,
+                    precision: str = "highest") -> jax.Array:
     """Transport cross-correlation of one sample (module docstring).
 
     Args:
@@ -139,6 +149,7 @@ def cross_correlate(key: jax.Array, query: jax.Array, out_hw, offset: int) -> ja
       query: [R, S, S, K] query features of the R rotated crops.
       out_hw: (H, W).
       offset: pad - S // 2 (>= 0).
+      precision: "highest" or "default" (``TransporterConfig.correlation_precision``).
     Returns:
       [R, H, W] float32: ``out[r, u, v] = sum key[u + offset + i, v + offset + j, k] *
       query[r, i, j, k]``.
@@ -146,7 +157,7 @@ def cross_correlate(key: jax.Array, query: jax.Array, out_hw, offset: int) -> ja
     rhs = jnp.transpose(query, (1, 2, 3, 0))  # [S, S, K, R] (HWIO)
     out = jax.lax.conv_general_dilated(
         key[None].astype(jnp.float32), rhs.astype(jnp.float32), (1, 1), "VALID",
-        dimension_numbers=("NHWC", "HWIO", "NHWC"), precision=jax.lax.Precision.HIGHEST)[0]
+        dimension_numbers=("NHWC", "HWIO", "NHWC"), precision=CORRELATION_PRECISIONS[precision])[0]
     out = out[offset:offset + out_hw[0], offset:offset + out_hw[1]]
     return jnp.transpose(out, (2, 0, 1))
 
@@ -254,7 +265,10 @@ class PlaceNet(nn.Module):
         query = make_fcn(cfg, cfg.feature_dim, "conv", "query")(crops.reshape(b * n_rot, s, s, c))
         query = query.reshape(b, n_rot, s, s, cfg.feature_dim)
         offset = cfg.pad - s // 2
-        correlate = cross_correlate_fft if cfg.correlation == "fft" else cross_correlate
+        if cfg.correlation == "fft":
+            correlate = cross_correlate_fft
+        else:
+            correlate = functools.partial(cross_correlate, precision=cfg.correlation_precision)
         logits = jax.vmap(lambda k, q: correlate(k, q, (h, w), offset))(key, query)
         return resize_logits(logits, full_hw)
 

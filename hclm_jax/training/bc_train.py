@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import time
 from pathlib import Path
@@ -166,6 +165,9 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
     everywhere, and the FFT correlation (``correlation="fft"``). The transport cross-correlation costs
     (H + 2 pad)(W + 2 pad) crop^2 K R multiply-adds per sample (38 GFLOP forward at 64 x 64 and
     36 rotations), minutes per update on a loaded 2-core CPU; 16 x 16 cuts it 16-fold.
+    On a GPU the ``default`` preset computes in bfloat16 (float32 parameters and losses) and
+    every preset runs the "conv" correlation at the backend's default precision
+    (``presets.compute_dtype``, ``presets.correlation_precision``; issue 12 item 3).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")
@@ -181,13 +183,15 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
         ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights, rgb_width=CPU_WIDTH,
                              decoder_width=CPU_WIDTH, depth_width=CPU_WIDTH)
     else:
-        resnet = ResNet43Config()
-        ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights)
+        dtype = presets.compute_dtype(preset)
+        resnet = ResNet43Config(dtype=dtype)
+        ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights, dtype=dtype)
     backbone = "resnet43" if method == "transporter" else "two_stream"
     crop = {"small": {"crop_size": 16, "pad": 8},
             "cpu": {"crop_size": 32, "pad": 16, "downsample": 2, "correlation": "fft"}}.get(preset, {})
     return TransporterConfig(backbone=backbone, resnet=resnet, two_stream=ts,
-                             image_shape=tuple(image_shape), **crop)
+                             image_shape=tuple(image_shape),
+                             correlation_precision=presets.correlation_precision(), **crop)
 
 
 def preset_config(preset: str = "default", task: str = "block-insertion",
@@ -390,14 +394,14 @@ def train_chunk(nets: Networks, bc_config: bc.BCConfig, batch_size: int, n_steps
                 state: TrainState, data: Mapping[str, jax.Array], key: jax.Array):
     """``n_steps`` updates under ``lax.scan``; returns (state, mean metrics of the chunk)."""
     def body(st, k):
-        return _sampled_update(nets, bc_config, batch_size, st, data, k)
+        return sampled_update(nets, bc_config, batch_size, st, data, k)
 
     state, ms = jax.lax.scan(body, state, jax.random.split(key, n_steps))
     return state, jax.tree_util.tree_map(jnp.mean, ms)
 
 
-def _sampled_update(nets: Networks, bc_config: bc.BCConfig, batch_size: int, state: TrainState,
-                    data: Mapping[str, jax.Array], key: jax.Array):
+def sampled_update(nets: Networks, bc_config: bc.BCConfig, batch_size: int, state: TrainState,
+                   data: Mapping[str, jax.Array], key: jax.Array):
     """One update on a batch drawn with ``key`` (the body of ``train_chunk``)."""
     k_batch, k_aug = jax.random.split(key)
     return update_step(nets, bc_config, state, sample_batch(data, k_batch, batch_size), k_aug)
@@ -416,7 +420,7 @@ def make_chunk_fn(nets: Networks, config: TrainConfig, n_steps: int | None = Non
     if config.scan_chunks:
         return jax.jit(functools.partial(train_chunk, nets, config.bc, config.batch_size, n),
                        donate_argnums=(0,))
-    one = jax.jit(functools.partial(_sampled_update, nets, config.bc, config.batch_size),
+    one = jax.jit(functools.partial(sampled_update, nets, config.bc, config.batch_size),
                   donate_argnums=(0,))
 
     def chunk(state, data, key):
@@ -738,12 +742,6 @@ def default_dataset_path(data_dir: str | os.PathLike, task: str, n_demos: int) -
     return Path(data_dir) / f"{task}-{n_demos}"
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(checkpoints.to_jsonable(obj), indent=2, sort_keys=True))
-    os.replace(tmp, path)
-
-
 def load_or_collect_demos(config: TrainConfig, dataset_path: Path, batch_size: int = 16,
                           progress: bool = True):
     """Open the demo dataset at ``dataset_path``, first collecting ``config.n_demos`` oracle
@@ -856,5 +854,5 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     if config.method == "two-stream" and not ts.use_clip:
         results["note"] = ("no CLIP weights given: the RGB stream is the lighter encoder trained "
                            "from scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
-    _write_json(results_path, results)
+    checkpoints.write_json(results_path, results)
     return results

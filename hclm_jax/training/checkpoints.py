@@ -116,9 +116,12 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [f"{path}: {a!r} vs {b!r}"]
 
 
-def _write_json(path: Path, obj: Any) -> None:
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write ``to_jsonable(obj)`` to ``path`` atomically (a temporary file, then a rename), so a
+    run killed mid-write leaves the old file or the new one, never half of one."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+    tmp.write_text(json.dumps(to_jsonable(obj), indent=2, sort_keys=True))
     os.replace(tmp, path)
 
 
@@ -218,7 +221,7 @@ class CheckpointManager:
                         + ". Use another directory, or the same config to resume.")
             else:
                 self.root.mkdir(parents=True, exist_ok=True)
-                _write_json(cfg_path, {"format_version": FORMAT_VERSION, "config": self.config})
+                write_json(cfg_path, {"format_version": FORMAT_VERSION, "config": self.config})
         self._checkpointer = ocp.StandardCheckpointer()
 
     # queries
@@ -266,7 +269,7 @@ class CheckpointManager:
             self._checkpointer.wait_until_finished()
         except Exception as e:  # orbax raises various types
             raise CheckpointError(f"failed to write checkpoint {path}: {e}") from e
-        _write_json(path / META_FILE, {
+        write_json(path / META_FILE, {
             "format_version": FORMAT_VERSION, "step": step,
             "metrics": to_jsonable(dict(metrics or {})), "wall_time": time.time()})
         self._prune()

@@ -66,7 +66,7 @@ import logging
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -251,8 +251,9 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                        replay=ReplayConfig(buffer_size=64, batch_size=2, min_size=2))
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=2, obs_stride=stride,
                           pick_place_checkpoint=pick_place_checkpoint)
-    else:
-        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights))
+    else:  # bfloat16 compute on a GPU (presets.compute_dtype: mixed precision, issue 12)
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   dtype=presets.compute_dtype(preset)))
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=HRLConfig()), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
@@ -426,13 +427,6 @@ _UPDATE_METRICS = ("train/loss", "train/loss_push", "train/loss_high", "train/gr
                    "train/abs_td_high", "train/q_high_mean", "train/q_push_max")
 
 
-def _select(mask: Array, new, old):
-    """Per world: ``new`` where ``mask`` [B] else ``old`` (same pytree structure)."""
-    def pick(n, o):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
-    return jax.tree_util.tree_map(pick, new, old)
-
-
 def _strip(state: EnvState) -> EnvState:
     """The state without ``info`` (reset and step give different info keys; stripping keeps one
     pytree structure, so every jitted function compiles once)."""
@@ -466,7 +460,7 @@ class _Runtime:
         self.valued_option = valued_option(pick_place_policy)
         self.buffer = make_buffer(config)
         n_updates = hc.updates_per_step * config.num_envs
-        train = _static_train_config(config)
+        train = static_train_config(config)
         self.policy = jax.jit(functools.partial(policy_step, train, config.obs_stride,
                                                 pick_place_policy, self.valued_option))
         self.store = jax.jit(functools.partial(store, self.buffer), donate_argnums=(0,))
@@ -474,7 +468,7 @@ class _Runtime:
         self.update = jax.jit(functools.partial(sampled_update, train, self.buffer),
                               donate_argnums=(0, 1))
         self.store_and_update = functools.partial(store_and_update, self, n_updates)
-        self.select = jax.jit(_select)
+        self.select = jax.jit(rollout.select_worlds)
         self.view = jax.jit(functools.partial(dlan_view, stride=config.obs_stride))
 
     def reset(self, keys: Array) -> EnvState:
@@ -493,7 +487,7 @@ def valued_option(pick_place_policy) -> ValuedPickPlacePolicy | None:
     return getattr(owner, "valued_policy", None)
 
 
-def _static_train_config(config: HCLMConfig) -> HRLTrainConfig:
+def static_train_config(config: HCLMConfig) -> HRLTrainConfig:
     """``config.train`` with the budget fields (unused by ``act`` and ``update_step``) fixed, so
     that runs differing only in their budget share compiled programs."""
     hc = dataclasses.replace(config.hrl, epochs=1, validation_episodes=1, test_episodes=1)
@@ -507,7 +501,7 @@ _MAX_RUNTIMES = 2
 
 
 def _runtime_for(task, config: HCLMConfig, pick_place_policy) -> _Runtime:
-    key = (task if isinstance(task, str) else id(task), _static_train_config(config),
+    key = (task if isinstance(task, str) else id(task), static_train_config(config),
            config.num_envs, config.obs_stride,
            pick_place_policy if isinstance(pick_place_policy, str) else id(pick_place_policy))
     rt = _RUNTIMES.get(key)
@@ -665,12 +659,6 @@ def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
         raise ValueError(f"pick_place_checkpoint {config.pick_place_checkpoint} was trained on "
                          f"{bc_cfg.task!r}; {task_name!r} needs one of {clean!r}")
     return agent.policy, f"bc {bc_cfg.method} {config.pick_place_checkpoint} (step {step})"
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(checkpoints.to_jsonable(obj), indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLike,
@@ -929,7 +917,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                            "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
     results.update(metrics_lib.timing_fields(time.perf_counter() - t_start, writer.wall_time()))
     run_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(results_path, results)
+    checkpoints.write_json(results_path, results)
     curves.write_learning_curve(run_dir, f"{results['method']} on {task_name} "
                                          f"({config.preset} preset)")
     return results

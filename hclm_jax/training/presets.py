@@ -15,6 +15,33 @@ from __future__ import annotations
 
 PRESETS = ("small", "cpu", "default")
 _SCALES = {"small": "smoke", "cpu": "cpu", "default": "paper"}
+ACCELERATORS = ("gpu", "cuda", "rocm", "tpu")
+
+
+def _backend(backend: str | None) -> str:
+    if backend is None:
+        import jax
+
+        backend = jax.default_backend()
+    return backend
+
+
+def compute_dtype(preset: str, backend: str | None = None) -> str:
+    """Compute dtype of the networks of a preset on ``backend`` (default: JAX's).
+
+    Mixed precision (issue 12 item 3): the ``default`` preset runs its convolutions and
+    activations in bfloat16 on an accelerator (float32 parameters, optimizer state, logits and
+    losses; tests/test_precision.py bounds the difference); everything else is float32:
+    XLA:CPU has no fast bfloat16 convolutions, and the small / cpu presets are CPU models.
+    """
+    return "bfloat16" if preset == "default" and _backend(backend) in ACCELERATORS else "float32"
+
+
+def correlation_precision(backend: str | None = None) -> str:
+    """``TransporterConfig.correlation_precision`` for ``backend``: "highest" (exact float32) on
+    CPU, where it costs nothing extra; "default" on an accelerator, where "highest" forces full
+    float32 passes (no TF32 / bf16 tensor cores) for the 36-rotation transport correlation."""
+    return "default" if _backend(backend) in ACCELERATORS else "highest"
 
 
 def scale_of(preset: str) -> str:

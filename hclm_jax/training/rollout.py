@@ -131,7 +131,7 @@ def episode_keys(seeds) -> tuple[jax.Array, jax.Array]:
     return k[:, 0], k[:, 1]
 
 
-def _select(mask: jax.Array, new, old):
+def select_worlds(mask: jax.Array, new, old):
     """Per env of a batch: ``new`` where ``mask`` [B] else ``old`` (pytrees with leading [B])."""
 
     def pick(n, o):
@@ -160,7 +160,7 @@ class _Compiled:
                 f"{sorted(set(new.info) - set(state.info))}, step lacks "
                 f"{sorted(set(state.info) - set(new.info))}); masked rollouts need one structure"
             )
-        return _select(active, new, state)
+        return select_worlds(active, new, state)
 
     def reset(self, keys: jax.Array) -> EnvState:
         return self._reset(keys)
