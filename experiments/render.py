@@ -50,25 +50,44 @@ def make_task(name: str):
     return tasks.make(name)
 
 
-def perspective_frames(scene, qpos_list, mocap, size=(480, 640)):
+def world_model(scene, fields):
+    """A copy of ``scene.mj_model`` carrying one world's episode fields (``env.ModelFields``:
+    the colours, sizes and offsets drawn at reset), so that MuJoCo's renderer shows the blocks
+    as the heightmap does; ``fields`` None: the scene's own model."""
+    import copy
+
+    import numpy as np
+
+    if fields is None:
+        return scene.mj_model
+    m = copy.deepcopy(scene.mj_model)
+    for name in ("geom_rgba", "geom_size", "geom_pos", "geom_rbound", "geom_aabb"):
+        value = np.asarray(getattr(fields, name), np.float64)
+        getattr(m, name)[:] = value.reshape(getattr(m, name).shape)
+    return m
+
+
+def perspective_frames(scene, qpos_list, mocap, size=(480, 640), fields=None):
     """Render qpos vectors (static objects at ``mocap`` = (mocap_pos, mocap_quat)) with the
-    scene's 'perspective' camera; None if no GL backend is available."""
+    scene's 'perspective' camera and the world's colours and sizes (``fields``, an
+    ``env.ModelFields`` of one world); None if no GL backend is available."""
     import mujoco
     import numpy as np
 
+    model = world_model(scene, fields)
     try:
-        renderer = mujoco.Renderer(scene.mj_model, height=size[0], width=size[1])
+        renderer = mujoco.Renderer(model, height=size[0], width=size[1])
     except Exception as e:  # noqa: BLE001  (no GL backend on this machine)
         print(f"perspective view skipped: MuJoCo's renderer is unavailable ({e})", file=sys.stderr)
         return None
-    d = mujoco.MjData(scene.mj_model)
+    d = mujoco.MjData(model)
     d.mocap_pos[:], d.mocap_quat[:] = np.asarray(mocap[0]), np.asarray(mocap[1])
     option = mujoco.MjvOption()
     option.geomgroup[:] = 1  # the robot (group 3) is hidden by default
     frames = []
     for q in qpos_list:
         d.qpos[:] = np.asarray(q)
-        mujoco.mj_forward(scene.mj_model, d)
+        mujoco.mj_forward(model, d)
         renderer.update_scene(d, camera="perspective", scene_option=option)
         frames.append(renderer.render().copy())
     renderer.close()
@@ -236,7 +255,7 @@ def main(argv=None):
     mocap = (state.pstate.data.mocap_pos, state.pstate.data.mocap_quat)
     Image.fromarray(heightmap_image(state.obs)).save(out / f"{stem}_heightmap.png")
     print(f"wrote {out / f'{stem}_heightmap.png'}")
-    frames = perspective_frames(env.scene, [state.pstate.data.qpos], mocap)
+    frames = perspective_frames(env.scene, [state.pstate.data.qpos], mocap, fields=state.fields)
     if frames:
         Image.fromarray(frames[0]).save(out / f"{stem}_view.png")
         print(f"wrote {out / f'{stem}_view.png'}")
@@ -252,7 +271,7 @@ def main(argv=None):
         state, trace = traced(state, a)
         qpos.extend(np.asarray(trace)[::3])
         maps.append(heightmap_image(state.obs))
-    frames = perspective_frames(env.scene, qpos, mocap)
+    frames = perspective_frames(env.scene, qpos, mocap, fields=state.fields)
     if frames is None:
         frames = maps
     imgs = [Image.fromarray(f) for f in frames]
