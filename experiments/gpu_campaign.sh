@@ -1,24 +1,37 @@
 #!/usr/bin/env bash
-# One GPU session's measurements for docs/results.md, in a fixed wall-clock budget:
-#   A. simulator benchmark alone on the GPU  (python -m experiments.bench --what env)
-#   B. per task (block-insertion, place-red-in-green): 100 oracle demos, then BC of the
-#      Transporter and of the two-stream Transporter side by side, then HCLM on the cluttered
-#      task with that two-stream option (python -m experiments.train ...), and beside it the
-#      Pick&Place-only and Pick&Place+Random push baselines (experiments.evaluate)
-#   C. oracle benchmark of all twelve tasks, 100 test episodes each (--what oracle)
-# B and C share the GPU after A. Training phases get --time-budget so that every run still
-# validates, tests and writes results.json before DEADLINE_S.
+# One GPU lease's measurements, sized to the lease (issue 12 item 6): ONE process on the GPU at
+# a time, every job under a wall-clock limit drawn from DEADLINE_S, results as small JSON / PNG
+# files (no checkpoints, no demo data) under OUT_DIR.
 #
-#   bash experiments/gpu_campaign.sh OUT_DIR [DEADLINE_S]
+#   bash experiments/gpu_campaign.sh OUT_DIR [DEADLINE_S] [PRESET] [DRY]
 #
-# Run from the repository root (PYTHONPATH must reach hclm_jax). OUT_DIR gets campaign.log,
-# one log per job, bench/oracle JSONL, runs/*/{results.json,metrics.jsonl}, and at the end
-# DONE and results.tgz (everything but checkpoints and demo data).
+#   DEADLINE_S  whole campaign, compilation included (default 1500 s = 25 min of a 30-min lease)
+#   PRESET      preset of the training runs: cpu (default: the CPU-scale runs, minutes on a
+#               GPU) or default (the paper's sizes: BC only fits)
+#   DRY         1: a dry run with the small preset and the smallest settings of every job
+#               (tests/test_gpu_campaign.py runs it on CPU, so that the script cannot break
+#               unnoticed); 0 (default): the real campaign
+#
+# Jobs, in order, each skipped when too little time is left:
+#   1. bench_train: XLA cost / memory of the BC and HCLM updates and updates/s (--what train)
+#   2. bench_env: primitives/s and heightmaps/s at three batch sizes (--what env)
+#   3. bc: demos + two-stream BC on block-insertion (the HCLM option), 100 test episodes
+#   4. hclm: HCLM on cluttered-block-insertion with that option, and Pick&Place-only on the
+#      same seeds (results.json), validation and a 100-episode test inside the time budget
+#   5. pp_random_push: Pick&Place+Random push with the same option and seeds
+#   6. bc_transporter: Transporter BC on block-insertion
+# Each training run gets --time-budget so that it still validates, tests and writes
+# results.json before its limit. Run from the repository root. OUT_DIR gets campaign.log (one
+# line per job start / end with elapsed seconds), one log per job, bench JSONL, and
+# runs/NAME/{results.json,metrics.jsonl,learning_curve.png}; DONE at the end.
 set -u
-R=$(realpath -m "${1:?usage: gpu_campaign.sh OUT_DIR [DEADLINE_S]}")
-DEADLINE_S=${2:-1320}
+R=$(realpath -m "${1:?usage: gpu_campaign.sh OUT_DIR [DEADLINE_S] [PRESET] [DRY]}")
+DEADLINE_S=${2:-1500}
+PRESET=${3:-cpu}
+DRY=${4:-0}
 REPO=$(pwd)
-mkdir -p "$R"
+WORK=${CAMPAIGN_WORK:-$R/work}  # run directories with checkpoints and demo data: not results
+mkdir -p "$R/runs" "$WORK"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONUNBUFFERED=1
 export HCLM_JAX_CACHE=${HCLM_JAX_CACHE:-/tmp/jaxcache}
 export PYTHONPATH=${PYTHONPATH:-$REPO}
@@ -26,75 +39,80 @@ T0=$(date +%s)
 now() { echo $(( $(date +%s) - T0 )); }
 log() { echo "[$(now) s] $*" | tee -a "$R/campaign.log"; }
 left() { echo $(( DEADLINE_S - $(now) )); }
-# job NAME TIMEOUT_S CMD...: runs CMD in $R (so runs/ and data/ land there), logs to $R/NAME.log.
+minutes() { python3 -c "print(round(max($1, 30) / 60, 2))"; }
+# job NAME NEED_S LIMIT_S CMD...: runs CMD in $WORK if at least NEED_S seconds are left, under
+# min(LIMIT_S, time left); logs to $R/NAME.log.
 job() {
-  local name=$1 t=$2; shift 2
-  if [ "$t" -le 30 ]; then log "skip $name: no time left"; return 1; fi
-  log "start $name (limit $t s): $*"
-  (cd "$R" && timeout -k 10 "$t" "$@") > "$R/$name.log" 2>&1
+  local name=$1 need=$2 limit=$3; shift 3
+  local l; l=$(left)
+  if [ "$l" -lt "$need" ]; then log "skip $name: $l s left, needs $need"; return 1; fi
+  [ "$limit" -gt "$l" ] && limit=$l
+  log "start $name (limit $limit s): $*"
+  (cd "$WORK" && timeout -k 10 "$limit" "$@") > "$R/$name.log" 2>&1
   local rc=$?
   log "end $name rc=$rc"
   return $rc
 }
+keep() {  # keep RUN_DIR NAME: the small files of a run into $R/runs/NAME
+  mkdir -p "$R/runs/$2"
+  for f in results.json metrics.jsonl learning_curve.png; do
+    [ -f "$WORK/$1/$f" ] && cp "$WORK/$1/$f" "$R/runs/$2/"
+  done
+  return 0
+}
 
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python3 -c \
+if [ "$DRY" = 1 ]; then
+  PRESET=small
+  BENCH_ENV=(--batch-sizes 1 --iters 1)
+  BENCH_TRAIN=(--presets small --algorithms bc-transporter --iters 1)
+  BC=(--steps 2 --eval-every 2 --eval-episodes 1 --test-episodes 1)
+  HCLM=(--epochs 1 --eval-episodes 1 --test-episodes 1)
+  EVAL=(--episodes 1 --batch-size 1)
+  NEED_TRAIN=20
+else
+  BENCH_ENV=(--batch-sizes 1,256,4096 --iters 2)
+  BENCH_TRAIN=(--presets "$PRESET" --iters 5)
+  BC=()
+  HCLM=()
+  EVAL=(--episodes 100 --batch-size 50)
+  NEED_TRAIN=240
+fi
+
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null; python3 -c \
   'import jax, mujoco, flax; print("jax", jax.__version__, "mujoco", mujoco.__version__, "flax", flax.__version__, jax.devices())'; \
   nproc; } > "$R/machine.txt" 2>&1
 log "machine: $(tr '\n' ' ' < "$R/machine.txt")"
+log "deadline $DEADLINE_S s, preset $PRESET, dry run $DRY"
 
-# A. simulator benchmark, alone on the GPU (three batch sizes when the deadline is short).
-bench_batches=1,16,256,1024,4096 bench_iters=3 bench_t=330
-if [ "$DEADLINE_S" -lt 1500 ]; then bench_batches=1,256,4096 bench_iters=2 bench_t=200; fi
-job bench_env $(( $(left) < bench_t ? $(left) : bench_t )) python3 -m experiments.bench \
-  --what env --batch-sizes $bench_batches --iters $bench_iters --out "$R/bench_env.jsonl"
+job bench_train 60 240 python3 -m experiments.bench --what train "${BENCH_TRAIN[@]}" \
+  --out "$R/bench_train.jsonl"
+job bench_env 60 200 python3 -m experiments.bench --what env "${BENCH_ENV[@]}" \
+  --out "$R/bench_env.jsonl"
 
-# B. demos -> BC (both methods) -> HCLM, one chain per task.
-chain() {
-  local task=$1
-  job "demos_$task" $(( $(left) - 300 )) python3 -m experiments.collect_demos --task "$task" \
-    --episodes 100 --batch-size 50 --out "data/demos/$task-100" || return
-  # With time for HCLM (>= 900 s left): ~1/3 of it for BC, the rest HCLM; else BC only.
-  local with_hclm=1 bc_budget_s=$(( ($(left) - 120) / 3 ))
-  [ $bc_budget_s -gt 420 ] && bc_budget_s=420
-  if [ "$(left)" -lt 900 ]; then with_hclm=0; bc_budget_s=$(( $(left) - 300 )); fi
-  local bc_min; bc_min=$(python3 -c "print(max($bc_budget_s - 90, 30) / 60)")  # 90 s: test
-  local bc_limit=$(( bc_budget_s + 240 < $(left) - 20 ? bc_budget_s + 240 : $(left) - 20 ))
-  for m in transporter two-stream; do
-    job "bc_${task}_$m" $bc_limit python3 -m experiments.train --task "$task" \
-      --method "$m" --time-budget "$bc_min" --no-progress &
-  done
-  wait  # both BC runs (HCLM needs the two-stream one)
-  # Pick&Place-only baseline (paper Table II): the clean task's BC option on the cluttered task.
-  job "pponly_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
-    --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
-    --out "pponly_cluttered-$task.json" &
-  job "pprandompush_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.evaluate \
-    --task "cluttered-$task" --checkpoint "runs/$task-two-stream" --episodes 100 \
-    --policy pp-random-push --out "pprandompush_cluttered-$task.json" &
-  if [ $with_hclm = 0 ]; then log "skip hclm_cluttered-$task: too little time left"; wait; return; fi
-  local h_min; h_min=$(python3 -c "print(max($(left) - 330, 60) / 60)")  # 330 s: val + test
-  job "hclm_cluttered-$task" $(( $(left) - 15 )) python3 -m experiments.train \
-    --task "cluttered-$task" --time-budget "$h_min" --eval-episodes 32 --no-progress
-  wait
-}
-if [ "$(left)" -gt 450 ]; then
-  chain block-insertion &
-  chain place-red-in-green &
+# Training: a third of what is left for BC, the rest for HCLM (its test and the Pick&Place-only
+# comparison need about 5 minutes at the cpu preset on a GPU).
+bc_s=$(( $(left) / 3 ))
+job bc "$NEED_TRAIN" $(( bc_s + 120 )) python3 -m experiments.train --task block-insertion \
+  --method two-stream --preset "$PRESET" --run-dir runs/block-insertion-two-stream \
+  --time-budget "$(minutes $(( bc_s - 90 )))" --no-progress "${BC[@]}"
+keep runs/block-insertion-two-stream bc-two-stream-block-insertion
+if [ -f "$WORK/runs/block-insertion-two-stream/results.json" ]; then
+  hclm_s=$(( $(left) - 240 ))
+  job hclm "$NEED_TRAIN" $(( hclm_s + 180 )) python3 -m experiments.train \
+    --task cluttered-block-insertion --preset "$PRESET" \
+    --option-checkpoint runs/block-insertion-two-stream --run-dir runs/cbi-hclm \
+    --time-budget "$(minutes $(( hclm_s - 300 )))" --no-progress "${HCLM[@]}"
+  keep runs/cbi-hclm hclm-cluttered-block-insertion
+  job pp_random_push 30 300 python3 -m experiments.evaluate --task cluttered-block-insertion \
+    --checkpoint runs/block-insertion-two-stream --policy pp-random-push "${EVAL[@]}" \
+    --out "$R/runs/pp-random-push-cluttered-block-insertion.json"
 else
-  log "skip demos, BC and HCLM: $(left) s left"
+  log "skip hclm and pp_random_push: no BC option (see $R/bc.log)"
 fi
-
-# C. oracle benchmark, four processes of three tasks.
-for group in block-insertion,cluttered-block-insertion,stack-block-pyramid \
-             place-red-in-green,cluttered-place-red-in-green,cluttered-stack-block-pyramid \
-             align-box-corner,cluttered-align-box-corner,block-stacking,cluttered-block-stacking \
-             packing-boxes,cluttered-packing-boxes; do
-  job "oracle_${group%%,*}" $(( $(left) - 60 )) python3 -m experiments.bench --what oracle \
-    --tasks "$group" --episodes 100 --batch-size 100 --out "$R/oracle.jsonl" &
-done
-wait
+job bc_transporter "$NEED_TRAIN" $(( $(left) - 10 )) python3 -m experiments.train \
+  --task block-insertion --method transporter --preset "$PRESET" \
+  --run-dir runs/block-insertion-transporter --time-budget "$(minutes $(( $(left) - 150 )))" \
+  --no-progress "${BC[@]}"
+keep runs/block-insertion-transporter bc-transporter-block-insertion
 log "all jobs ended"
-(cd "$R" && tar czf results.tgz --exclude='checkpoints' --exclude='data' --exclude='results.tgz' \
-  --exclude='*.tmp' .)
 touch "$R/DONE"
-log "wrote $R/results.tgz"

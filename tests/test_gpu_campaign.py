@@ -1,0 +1,54 @@
+"""experiments/gpu_campaign.sh, dry-run on CPU (issue 12 item 6): every job of the GPU
+campaign runs with the small preset and its smallest settings, one process at a time, and
+leaves its small result files; with no time left every job is skipped and the script still ends.
+"""
+import json
+import os
+import pathlib
+import re
+import subprocess
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+JOBS = ("bench_train", "bench_env", "bc", "hclm", "pp_random_push", "bc_transporter")
+
+
+def _run(out, deadline, dry="1", timeout=1800):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT),
+           "CAMPAIGN_WORK": str(out / "work")}
+    return subprocess.run(["bash", str(ROOT / "experiments" / "gpu_campaign.sh"), str(out),
+                           str(deadline), "small", dry], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_no_time_left_skips_every_job_and_still_ends(tmp_path):
+    out = _run(tmp_path / "c", 0)
+    assert out.returncode == 0, out.stderr
+    log = (tmp_path / "c" / "campaign.log").read_text()
+    for name in ("bench_train", "bench_env", "bc", "bc_transporter"):
+        assert re.search(rf"skip {name}: -?\d+ s left", log), log
+    assert "skip hclm and pp_random_push: no BC option" in log
+    assert (tmp_path / "c" / "DONE").exists()
+
+
+def test_dry_run_runs_every_job_one_at_a_time(tmp_path):
+    out_dir = tmp_path / "c"
+    out = _run(out_dir, 1700)
+    assert out.returncode == 0, out.stderr
+    log = (out_dir / "campaign.log").read_text()
+    # Every job started and ended with rc=0, in order, never two at once.
+    events = re.findall(r"\] (start|end) (\w+)(?: \(limit \d+ s\)|(?: rc=(\d+)))", log)
+    assert [(e[0], e[1]) for e in events] == [(k, j) for j in JOBS for k in ("start", "end")], log
+    assert all(rc == "0" for kind, _, rc in events if kind == "end"), log
+    # The small result files, not checkpoints or demo data.
+    rows = [json.loads(x) for x in (out_dir / "bench_train.jsonl").read_text().splitlines()]
+    assert rows and "gflop" in rows[0]
+    assert (out_dir / "bench_env.jsonl").read_text().strip()
+    for run in ("bc-two-stream-block-insertion", "hclm-cluttered-block-insertion",
+                "bc-transporter-block-insertion"):
+        results = json.loads((out_dir / "runs" / run / "results.json").read_text())
+        assert results["preset"] == "small" and "test_success_rate" in results
+        assert (out_dir / "runs" / run / "metrics.jsonl").exists()
+    pp = json.loads((out_dir / "runs" / "pp-random-push-cluttered-block-insertion.json").read_text())
+    assert pp["episodes"] == 1
+    assert not list((out_dir / "runs").rglob("checkpoints"))
+    assert (out_dir / "DONE").exists()
