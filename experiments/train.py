@@ -144,7 +144,6 @@ def _budget_s(args) -> float | None:
 
 def _bc_config(args):
     import dataclasses
-    import math
 
     from hclm_jax.training import bc_train
 
@@ -155,12 +154,7 @@ def _bc_config(args):
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
     if args.learning_rate is not None:
         cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
-    cfg = hclm_overrides.apply(cfg, args.settings)
-    # Keep chunking valid for any --steps/--eval-every: chunks divide both.
-    log_every = math.gcd(math.gcd(cfg.log_every, cfg.steps), cfg.eval_every)
-    eval_every = min(cfg.eval_every, cfg.steps)
-    eval_every -= eval_every % log_every
-    return dataclasses.replace(cfg, log_every=log_every, eval_every=max(eval_every, log_every))
+    return hclm_overrides.apply(cfg, args.settings)
 
 
 def _hrl_config(args, pick_place_checkpoint):

@@ -16,7 +16,7 @@ from hclm_jax import workspace
 from hclm_jax.algorithms import bc
 from hclm_jax.networks.resnet import ResNet43Config
 from hclm_jax.networks.transporter import TransporterConfig
-from hclm_jax.training import bc_train, checkpoints, demos, metrics
+from hclm_jax.training import bc_train, bc_update, checkpoints, demos, metrics
 from test_checkpoints import numpy_init
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
@@ -118,9 +118,9 @@ def test_batched_update_overfits_tiny_dataset(dataset):
     chunk = bc_train.make_chunk_fn(nets, cfg)
     x = workspace.network_input(data["rgb"], data["height"].astype(jnp.float32))
     labels = (data["p0"], data["p1"], data["rot"])
-    evaluate = jax.jit(lambda s: (bc_train._ce_and_accuracy(nets.pick.apply({"params": s.pick.params}, x),
+    evaluate = jax.jit(lambda s: (bc_update._ce_and_accuracy(nets.pick.apply({"params": s.pick.params}, x),
                                                             labels[0], jnp.zeros_like(labels[2])),
-                                  bc_train._ce_and_accuracy(
+                                  bc_update._ce_and_accuracy(
                                       nets.place.apply({"params": s.place.params}, x, labels[0]),
                                       labels[1], labels[2])))
     (loss0_pick, _), (loss0_place, _) = evaluate(state)

@@ -9,7 +9,7 @@ import pytest
 
 from hclm_jax.networks.resnet import ResNet43Config
 from hclm_jax.networks.transporter import TransporterConfig
-from hclm_jax.training import bc_train, checkpoints
+from hclm_jax.training import bc_train, bc_update, checkpoints
 from hclm_jax.training.checkpoints import CheckpointError, CheckpointManager
 
 TINY_NET = TransporterConfig(resnet=ResNet43Config(width=2), image_shape=(16, 16),
@@ -21,7 +21,7 @@ def numpy_init(module, key, load_clip=True, seed=0):
     sampler per parameter: slow on this CPU)."""
     del key, load_clip
     rng = np.random.default_rng(seed)
-    x, p = bc_train._example_inputs(module.config)
+    x, p = bc_update._example_inputs(module.config)
     args = (x,) if isinstance(module, bc_train.PickNet) else (x, p)
     shapes = jax.eval_shape(module.init, jax.random.key(0), *args)
 

@@ -70,3 +70,15 @@ def test_a_broken_dataset_is_one_line_and_leaves_no_run_directory(tmp_path, caps
     assert "is not a complete hclm-demos dataset" in err and "Traceback" not in err
     assert not run_dir.exists() and not (tmp_path / "runs").exists()
     assert (bad / "episode_0.npz").read_bytes() == b"not a dataset"  # nothing written is lost
+
+
+def test_any_step_budget_and_validation_period_are_accepted():
+    """``--steps 2 --eval-every 2`` on the small preset (log_every 10) used to fail in
+    TrainConfig's check before the CLI could fix the chunking; the preset now keeps it valid."""
+    args = train.parse_args(["--task", "block-insertion", "--preset", "small", "--steps", "2",
+                             "--eval-every", "2"])
+    cfg = train._bc_config(args)
+    assert (cfg.steps, cfg.eval_every, cfg.log_every) == (2, 2, 2)
+    args = train.parse_args(["--task", "block-insertion", "--preset", "cpu", "--steps", "600"])
+    cfg = train._bc_config(args)
+    assert (cfg.steps, cfg.eval_every, cfg.log_every) == (600, 500, 100)

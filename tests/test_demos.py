@@ -7,7 +7,6 @@ the goal, and each episode draws a "mode" that a test policy wrapped around the 
 2 = refuse to act (invalid: failure after 0 steps).
 """
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp

@@ -1,7 +1,7 @@
 """Evaluation-only baselines of the paper's Table II (DESIGN section 9) that train nothing new.
 
 - Pick&Place-only: the clean task's BC pick&place option run alone on the cluttered task
-  (``bc_train.params_policy``; ``python -m experiments.evaluate --task cluttered-X``).
+  (``bc_policy.params_policy``; ``python -m experiments.evaluate --task cluttered-X``).
 - Pick&Place+Random push: the same option, with "an alternating policy as the high-level
   policy" and "random pushing as the push option" (paper section V-B): ``alternating_policy``.
 
@@ -66,7 +66,7 @@ def alternating_policy(pick_place_policy: Callable,
 
     Args:
       pick_place_policy: ``f(params, key, state) -> (Action, valid)``, e.g.
-        ``bc_train.params_policy(config)`` (its ``params`` are passed through).
+        ``bc_policy.params_policy(config)`` (its ``params`` are passed through).
       threshold: object height threshold of the random pushes (m), for ``push_start="objects"``.
       push_start: where random pushes start (``random_push``'s ``start``).
     Returns:

@@ -652,9 +652,9 @@ def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
             f"HCLM needs a frozen pick&place option for {task_name!r}: pass pick_place_policy, or "
             f"set HCLMConfig.pick_place_checkpoint to a BC run of the clean task; train one with "
             f"`python -m experiments.train --task {clean} --method two-stream`")
-    from hclm_jax.training import bc_train
+    from hclm_jax.training import bc_policy  # the option's policy, not the BC trainer
 
-    agent, bc_cfg, step = bc_train.load_agent(config.pick_place_checkpoint, "best")
+    agent, bc_cfg, step = bc_policy.load_agent(config.pick_place_checkpoint, "best")
     if bc_cfg.task != clean:
         raise ValueError(f"pick_place_checkpoint {config.pick_place_checkpoint} was trained on "
                          f"{bc_cfg.task!r}; {task_name!r} needs one of {clean!r}")
@@ -674,7 +674,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
       config: ``HCLMConfig`` (``preset_config``).
       run_dir: writes ``metrics.jsonl``, ``checkpoints/`` and ``results.json`` here.
       pick_place_policy: the frozen pick&place option ``(key, state) -> (Action, valid)`` for one
-        world (e.g. ``bc_train.TransporterAgent.policy``); ``"oracle"`` uses the task's oracle
+        world (e.g. ``bc_policy.TransporterAgent.policy``); ``"oracle"`` uses the task's oracle
         (an "oracle options" ablation, and the tests' option); None loads
         ``config.pick_place_checkpoint`` (a BC run of the clean task), failing with a message
         saying how to train one.
