@@ -1,0 +1,256 @@
+"""Settings of an HCLM run (``HCLMConfig``), its presets (``preset_config``) and the HRL
+methods and ablations built on them (``as_method``, ``ABLATIONS``; paper V-B, Table IV).
+``hrl_train`` re-exports every name.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+
+from hclm_jax import workspace
+from hclm_jax.algorithms.hrl import HRLTrainConfig
+from hclm_jax.algorithms.hrl_config import (TPG_CONFIG, ExplorationConfig, HRLConfig, ReplayConfig,
+                                            SEQConfig)
+from hclm_jax.networks.dlan import DLANConfig
+from hclm_jax.networks.two_stream import TwoStreamConfig
+from hclm_jax.training import checkpoints, presets
+from hclm_jax.training.presets import PRESETS
+
+
+# ``cpu`` preset sizes (docs/design-notes.md "cpu preset"): DLAN's view stride, epochs, episodes.
+CPU_OBS_STRIDE = 4
+CPU_EPOCHS = 6
+CPU_EPISODES_PER_EPOCH = 20
+CPU_LEARNING_RATE = 1e-3  # DLAN's Adam step size at the ``cpu`` preset (preset_config)
+BEST_METRIC = "eval/success_rate"
+RESULTS_FILE = "results.json"
+ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
+
+
+# -- config ---------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class HCLMConfig:
+    """Settings of an HCLM run (frozen, typed; bad values raise ``ValueError``).
+
+    Algorithm constants (gamma, tau, epsilons, SEQ, replay size and batch, learning rate, epochs,
+    episodes per epoch, validation/test episodes, updates per step, target period, STP weights)
+    live in ``train.hrl`` (``hrl_config.HRLConfig``, documented there); the network in
+    ``train.dlan``.
+
+    Attributes:
+      train: DLAN architecture + HRL constants (``hrl.HRLTrainConfig``).
+      num_envs: worlds stepped at once in training, validation and test (one compiled batch).
+        Ours: 64 in ``default`` (one GPU), 2 in ``small``.
+      obs_stride: DLAN sees every ``obs_stride``-th heightmap pixel (``dlan_view``); must divide
+        320 and 160, and ``train.dlan.image_shape`` must be (320 / s, 160 / s). Ours: 1 in
+        ``default`` (paper resolution), 4 in ``small``.
+      pick_place_checkpoint: BC checkpoint (run, checkpoint or step directory of
+        ``python -m experiments.train --task <clean task> --method two-stream``) of the frozen
+        pick&place option, used when ``run_hclm`` gets no ``pick_place_policy``.
+      seed: seed of DLAN's init, exploration and replay sampling (episode seeds come from
+        ``seeds.train_seeds`` and do not depend on it).
+      progress: tqdm bars on stderr.
+      time_budget_s: wall-clock seconds of this session (compilation included) after which no
+        further training epoch starts; the epoch in progress is validated and checkpointed, then
+        the best checkpoint is tested as usual. 0 (default) = train all ``epochs``. Ours, for
+        fixed-length GPU sessions; ``results.json`` says whether it cut the run short.
+      preset: name of the preset the settings started from (``preset_config``; "custom"
+        otherwise): a label for results.json and the report.
+      compare_pick_place_only: after the test, also run the frozen pick&place option alone
+        (the Pick&Place-only baseline, paper Table II) on the same test episodes; results.json
+        gets ``pick_place_only_*`` and the summary sentence compares the two. Ours; on in the
+        ``cpu`` preset.
+    """
+
+    train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
+    num_envs: int = 64
+    obs_stride: int = 1
+    pick_place_checkpoint: str | None = None
+    seed: int = 0
+    progress: bool = True
+    time_budget_s: float = 0.0
+    preset: str = "custom"
+    compare_pick_place_only: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.preset, str):
+            raise ValueError(f"HCLMConfig.preset must be a string, got {self.preset!r}")
+        if not isinstance(self.compare_pick_place_only, bool):
+            raise ValueError(f"HCLMConfig.compare_pick_place_only must be a bool, got "
+                             f"{self.compare_pick_place_only!r}")
+        if not isinstance(self.train, HRLTrainConfig):
+            raise ValueError(f"HCLMConfig.train must be an HRLTrainConfig, got {self.train!r}")
+        for name in ("num_envs", "obs_stride"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"HCLMConfig.{name} must be a positive int, got {v!r}")
+        if not isinstance(self.time_budget_s, (int, float)) or self.time_budget_s < 0:
+            raise ValueError(f"HCLMConfig.time_budget_s must be a number >= 0, got "
+                             f"{self.time_budget_s!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"HCLMConfig.seed must be an int >= 0, got {self.seed!r}")
+        h, w = workspace.IMAGE_SHAPE
+        s = self.obs_stride
+        if h % s or w % s:
+            raise ValueError(f"HCLMConfig.obs_stride={s} must divide the {h}x{w} heightmap")
+        if tuple(self.train.dlan.image_shape) != (h // s, w // s):
+            raise ValueError(f"train.dlan.image_shape must be {(h // s, w // s)} for obs_stride={s}, "
+                             f"got {tuple(self.train.dlan.image_shape)}")
+        if self.train.dlan.n_rotations != workspace.PUSH_ROTATIONS:
+            raise ValueError(f"train.dlan.n_rotations must be the env's {workspace.PUSH_ROTATIONS} "
+                             f"push bins, got {self.train.dlan.n_rotations}")
+        if self.pick_place_checkpoint is not None and not isinstance(self.pick_place_checkpoint, str):
+            raise ValueError("HCLMConfig.pick_place_checkpoint must be a path string or None")
+
+    @property
+    def hrl(self) -> HRLConfig:
+        return self.train.hrl
+
+    def checkpoint_config(self) -> dict:
+        """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
+        validation/test episodes), the option's path and the progress bars."""
+        d = checkpoints.to_jsonable(self)
+        for k in ("epochs", "validation_episodes", "test_episodes"):
+            d["train"]["hrl"].pop(k)
+        d.pop("pick_place_checkpoint")
+        d.pop("progress")
+        d.pop("time_budget_s")
+        d.pop("preset")
+        d.pop("compare_pick_place_only")
+        return d
+
+
+def preset_config(preset: str = "default", pick_place_checkpoint: str | None = None,
+                  clip_weights: str | None = None, **overrides) -> HCLMConfig:
+    """``HCLMConfig`` of a preset, with top-level field overrides (None values are ignored).
+
+    - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
+      ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
+      (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8).
+    - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
+      widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
+      replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
+    - ``cpu`` (a real run on a 2-core CPU, under an hour with validation and a 100-episode
+      test; sizes measured in docs/design-notes.md "cpu preset"): DLAN on the heightmap
+      subsampled by ``CPU_OBS_STRIDE`` (80 x 40, 12.5 mm pixels) with widths 16 (high level 64),
+      one world, ``CPU_EPOCHS`` epochs x ``CPU_EPISODES_PER_EPOCH`` episodes, 10 validation
+      episodes per epoch, 100 test episodes, replay 2000, batch 4 from 8 transitions on, Adam
+      lr ``CPU_LEARNING_RATE`` (1e-3) and 2 updates per env step (lr 1e-4 and 1 update per
+      step validated at 0 % in every epoch: the high level never learned to pick; session 6's
+      run with these values validated at 60 % after epoch 3), TSUS tau = 1 epoch (5 of the 6
+      epochs in stage two), push epsilon annealed over 3 epochs, target period 50 updates; SEQ's
+      pixel constants scaled to the coarser pixels (k_x 2, k_y 1, sigma 1 / 0.5: the same 2.5 cm
+      by 1 cm region as the paper-scale 8 / 3 at 3.125 mm).
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
+    use_clip = clip_weights is not None
+    h, w = workspace.IMAGE_SHAPE
+    overrides = {"preset": preset, **overrides}
+    if preset == "cpu":
+        stride, width = CPU_OBS_STRIDE, 16
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   rgb_width=width, decoder_width=width,
+                                                   depth_width=width),
+                        image_shape=(h // stride, w // stride), high_width=4 * width,
+                        high_hidden=4 * width)
+        hc = HRLConfig(tau=1, learning_rate=CPU_LEARNING_RATE, updates_per_step=2,
+                       epochs=CPU_EPOCHS, episodes_per_epoch=CPU_EPISODES_PER_EPOCH,
+                       validation_episodes=10, test_episodes=100, target_update_period=50,
+                       seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
+                       exploration=ExplorationConfig(push_epsilon_decay_epochs=3.0),
+                       replay=ReplayConfig(buffer_size=2000, batch_size=4, min_size=8))
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=1, obs_stride=stride,
+                          pick_place_checkpoint=pick_place_checkpoint, compare_pick_place_only=True)
+    elif preset == "small":
+        stride = 4
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   rgb_width=4, decoder_width=4, depth_width=4),
+                        image_shape=(h // stride, w // stride), high_width=8, high_hidden=8)
+        hc = HRLConfig(tau=1, epochs=2, episodes_per_epoch=2, validation_episodes=2,
+                       test_episodes=2, target_update_period=10,
+                       exploration=ExplorationConfig(push_epsilon_decay_epochs=2.0),
+                       replay=ReplayConfig(buffer_size=64, batch_size=2, min_size=2))
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=2, obs_stride=stride,
+                          pick_place_checkpoint=pick_place_checkpoint)
+    else:  # bfloat16 compute on a GPU (presets.compute_dtype: mixed precision, issue 12)
+        dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
+                                                   dtype=presets.compute_dtype(preset)))
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=HRLConfig()), num_envs=64,
+                          obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
+    return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def with_hrl(config: HCLMConfig, **hrl_overrides) -> HCLMConfig:
+    """``config`` with ``train.hrl`` fields replaced (e.g. ``epochs=3``; None values ignored)."""
+    kw = {k: v for k, v in hrl_overrides.items() if v is not None}
+    return dataclasses.replace(config, train=dataclasses.replace(
+        config.train, hrl=dataclasses.replace(config.train.hrl, **kw)))
+
+
+def config_from_checkpoint(directory) -> HCLMConfig:
+    """An ``HCLMConfig`` rebuilt from a run's ``checkpoints/config.json`` (budget fields take
+    their defaults)."""
+    saved = dict(checkpoints.load_config(directory))
+    saved.pop("task", None)  # ``run_hclm`` records the task beside the config
+    return checkpoints.from_jsonable(HCLMConfig, saved)
+
+
+# -- the whole pipeline (body of ``python -m experiments.train --method hclm``) ------------------
+
+# ``experiments.train --ablation NAME``: HRLConfig overrides of the paper's Table IV ablations
+# ("alternating": HCLM's push option under the alternating high level of RoManNet-demo).
+ABLATIONS = {"no-tsus": {"use_tsus": False}, "no-seq": {"use_seq": False},
+             "no-hierarchy": {"high_level": "implicit-greedy"},
+             "alternating": {"high_level": "alternating"}}
+_HIGH_LEVEL_SUFFIX = {"learned": "", "implicit-greedy": "-no-hierarchy",
+                      "alternating": "-alternating"}
+
+
+HRL_METHODS = ("hclm", "romannet-demo")
+
+
+def as_method(config: HCLMConfig, method: str) -> HCLMConfig:
+    """``config`` turned into an HRL method of ``HRL_METHODS``.
+
+    - ``hclm``: unchanged.
+    - ``romannet-demo`` (paper V-B, DESIGN section 9): the same frozen BC pick&place option,
+      the alternating high level, and a GR-ConvNet push network (``DLANConfig.push_network``;
+      width 32 as RoManNet, or the small preset's DLAN width at a reduced resolution) trained
+      by Q-learning with RoManNet's TPG target (``hrl_config.TPG_CONFIG``). Ours: RoManNet's LAE
+      exploration is not modelled (pushes explore with HCLM's epsilon schedule).
+    """
+    if method not in HRL_METHODS:
+        raise ValueError(f"unknown HRL method {method!r}; valid: {', '.join(HRL_METHODS)}")
+    if method == "hclm":
+        return config
+    width = 32 if config.obs_stride == 1 else config.train.dlan.two_stream.depth_width
+    dl = dataclasses.replace(config.train.dlan, push_network="grconvnet",
+                             grconvnet=dataclasses.replace(config.train.dlan.grconvnet, width=width))
+    hc = dataclasses.replace(config.hrl, high_level="alternating", seq=TPG_CONFIG)
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, dlan=dl, hrl=hc))
+
+
+def method_name(config: HCLMConfig, option_name: str = "") -> str:
+    """``hclm``, or with the suffixes of the ablations of Table IV: ``-no-hierarchy``,
+    ``-alternating``, ``-no-tsus``, ``-no-seq``, ``-original-transporter`` (the option is a BC
+    run of ``--method transporter``); ``romannet-demo`` for ``as_method(c, "romannet-demo")``."""
+    hc = config.hrl
+    option = "-original-transporter" if option_name.startswith("bc transporter") else ""
+    if (config.train.dlan.push_network == "grconvnet" and hc.high_level == "alternating"
+            and hc.seq == TPG_CONFIG):
+        return "romannet-demo" + option
+    grconv = "-grconvnet" if config.train.dlan.push_network == "grconvnet" else ""
+    tpg = "-tpg" if hc.use_seq and hc.seq.region == "square" else ""
+    tsus = "" if hc.use_tsus or not hc.learns_high_level else "-no-tsus"
+    return ("hclm" + _HIGH_LEVEL_SUFFIX[hc.high_level] + tsus + ("" if hc.use_seq else "-no-seq")
+            + grconv + tpg + option)
+
+
+def clean_task_name(task_name: str) -> str:
+    """``cluttered-X`` -> ``X`` (the task whose BC pick&place option HCLM freezes)."""
+    from hclm_jax.env import tasks
+
+    p = tasks.CLUTTERED_PREFIX
+    return task_name[len(p):] if task_name.startswith(p) else task_name

@@ -1,0 +1,217 @@
+"""Evaluation of HCLM runs: greedy episodes on validation / test seeds (``evaluate``), DLAN
+checkpoints (``abstract_checkpoint``, ``load_train_state``), and a finished run as a policy
+(``load_run``, ``evaluate_run``: ``experiments.evaluate`` and ``experiments.render``).
+``hrl_train`` re-exports every name.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hclm_jax.algorithms import exploration, hrl
+from hclm_jax.algorithms.hrl import HRLTrainState
+from hclm_jax.env.env import PICK_PLACE, PUSH
+from hclm_jax.env.task import Task
+from hclm_jax.networks import dlan as dlan_lib
+from hclm_jax.training import checkpoints
+from hclm_jax.training import seeds as seeds_lib
+
+from hclm_jax.training.hclm_config import (BEST_METRIC, ORACLE, RESULTS_FILE, HCLMConfig,
+                                           clean_task_name, config_from_checkpoint, method_name)
+from hclm_jax.training.hrl_runtime import Array, _resolve_pick_place, _runtime_for, _Runtime
+
+# -- evaluation ------------------------------------------------------------------------------------
+
+def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> dict:
+    """Greedy episodes (both epsilons 0 unless ``exploration`` says otherwise) on ``seeds``,
+    ``num_envs`` at a time; each episode depends only on its seed.
+
+    Returns a flat dict: success_rate, mean_episode_length, mean_reward (per executed step),
+    push_count / pick_place_count / fallback_count (per episode), physics_failures, episodes,
+    env_steps_per_s.
+    """
+    from hclm_jax.training import rollout
+
+    cfg = rt.config
+    exp = cfg.hrl.exploration
+    eps_h = jnp.float32(exploration.high_level_epsilon(exp, training=False))
+    eps_p = exploration.push_epsilon(jnp.float32(0), exp, training=False)
+    seeds = np.asarray(seeds, np.int64).reshape(-1)
+    key = jax.random.PRNGKey(0) if key is None else key
+    b = cfg.num_envs
+    t0 = time.perf_counter()
+    out = {k: [] for k in ("success", "length", "reward", "push", "pick", "fallback", "failed")}
+    env_steps = 0
+    max_steps = int(rt.env.task.max_steps)
+    for lo in range(0, len(seeds), b):
+        chunk = seeds[lo:lo + b]
+        n = len(chunk)
+        batch = np.concatenate([chunk, np.full(b - n, chunk[-1], np.int64)])
+        reset_keys, _ = rollout.episode_keys(batch)
+        state = rt.reset(reset_keys)
+        ended = np.zeros(b, bool)
+        ended[n:] = True
+        acc = {k: np.zeros(b) for k in ("reward", "push", "pick", "fallback", "failed")}
+        for t in range(max_steps):
+            ended |= np.asarray(state.done)
+            if ended.all():
+                break
+            action, rec = rt.policy(variables, jax.random.fold_in(key, lo * max_steps + t),
+                                    state, eps_h, eps_p)
+            new, info = rt.step(state, action)
+            active = ~ended
+            acc["reward"] += np.where(active, np.nan_to_num(np.asarray(new.reward)), 0.0)
+            prim = np.asarray(action.primitive)
+            acc["push"] += active & (prim == PUSH)
+            acc["pick"] += active & (prim == PICK_PLACE)
+            acc["fallback"] += active & np.asarray(rec["fallback"])
+            acc["failed"] += active & np.asarray(info["physics_failed"])
+            env_steps += int(active[:n].sum())
+            state = rt.select(jnp.asarray(active), new, state)
+        out["success"].append(np.asarray(state.success)[:n])
+        out["length"].append(np.asarray(state.steps)[:n])
+        for k in ("reward", "push", "pick", "fallback", "failed"):
+            out[k].append(acc[k][:n])
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+    wall = time.perf_counter() - t0
+    steps = max(float(cat["length"].sum()), 1.0)
+    mean = lambda a: float(np.mean(a)) if len(a) else float("nan")
+    return {
+        "success_rate": mean(cat["success"]), "mean_episode_length": mean(cat["length"]),
+        "mean_reward": float(cat["reward"].sum() / steps), "push_count": mean(cat["push"]),
+        "pick_place_count": mean(cat["pick"]), "fallback_count": mean(cat["fallback"]),
+        "physics_failures": int(cat["failed"].sum()), "episodes": int(len(seeds)),
+        "env_steps_per_s": env_steps / max(wall, 1e-9), "wall_s": wall,
+        "success": [bool(s) for s in cat["success"]],
+        "length": [int(x) for x in cat["length"]],
+    }
+
+
+def _eval_metrics(prefix: str, ev: dict) -> dict:
+    return {f"{prefix}/{k}": v for k, v in ev.items() if k not in ("success", "length")}
+
+
+# -- checkpoints ---------------------------------------------------------------------------------
+
+def _example_obs(config: HCLMConfig) -> Array:
+    return jnp.zeros((1, *config.train.dlan.image_shape, 6), jnp.float32)
+
+
+def abstract_checkpoint(config: HCLMConfig) -> dict:
+    """Shapes and dtypes of a checkpoint's pytree (restore target; nothing computed or loaded)."""
+    x = _example_obs(config)
+
+    def build(k):
+        variables = dict(dlan_lib.make_network(config.train.dlan).init(k, x))
+        return _ckpt_tree(hrl.init_train_state(k, config.train, x, variables=variables), 0,
+                          jax.random.PRNGKey(0), 0, 0, 0)
+
+    return jax.eval_shape(build, jax.random.PRNGKey(0))
+
+
+def _ckpt_tree(train_state, epoch, key, episodes_started, env_steps, updates) -> dict:
+    """Replay-free state of a run (what a checkpoint holds); counters are int32 scalars."""
+    return {"train_state": train_state, "epoch": jnp.asarray(epoch, jnp.int32),
+            "rng": jnp.asarray(key, jnp.uint32),
+            "episodes_started": jnp.asarray(episodes_started, jnp.int32),
+            "env_steps": jnp.asarray(env_steps, jnp.int32),
+            "updates": jnp.asarray(updates, jnp.int32)}
+
+
+def load_train_state(run_dir, step: int | str = "best") -> tuple[HRLTrainState, HCLMConfig, dict]:
+    """(DLAN train state, config, meta) of a run directory's checkpoint ("best", "latest" or an
+    epoch number). Raises ``checkpoints.CheckpointError``."""
+    root = checkpoints.checkpoint_root(run_dir)
+    config = config_from_checkpoint(root)
+    mgr = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
+    tree, meta = mgr.restore(abstract_checkpoint(config), step)
+    return tree["train_state"], config, meta
+
+
+def is_hclm_checkpoint(path) -> bool:
+    """True if ``path`` (run, checkpoints or step directory) holds an HCLM (DLAN) checkpoint."""
+    try:
+        saved = checkpoints.load_config(checkpoints.checkpoint_root(path))
+    except checkpoints.CheckpointError:
+        return False
+    return isinstance(saved, dict) and "train" in saved and "num_envs" in saved
+
+
+def load_run(run_dir: str | os.PathLike, task_name: str | None = None, step: int | str = "best"):
+    """A saved HCLM run, ready to act: (train state, config, checkpoint meta, task name, the
+    pick&place option (policy or "oracle"), its description).
+
+    The run's ``results.json`` names the task (the default ``task_name``) and the option (the
+    scripted oracle, or the BC run it was trained with, loaded here). ``task_name`` must share
+    the run's clean task.
+    Raises:
+      checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
+      ValueError: ``task_name`` has another clean task.
+    """
+    root = checkpoints.checkpoint_root(Path(run_dir))
+    results_path = root.parent / RESULTS_FILE
+    if not results_path.exists():
+        raise checkpoints.CheckpointError(
+            f"{results_path} is missing: evaluate a finished HCLM run (its results.json names "
+            "the task and the pick&place option), or finish it with --resume")
+    saved = json.loads(results_path.read_text())
+    task_name = task_name or saved["task"]
+    if clean_task_name(task_name) != clean_task_name(saved["task"]):
+        raise ValueError(f"{run_dir} was trained on {saved['task']!r}; its option cannot run "
+                         f"{task_name!r}")
+    state, config, meta = load_train_state(root, step)
+    option = saved.get("pick_place_option", "")
+    if option.startswith(ORACLE):
+        return state, config, meta, task_name, ORACLE, option
+    config = dataclasses.replace(config, pick_place_checkpoint=saved["config"]["pick_place_checkpoint"])
+    policy, option = _resolve_pick_place(task_name, config, None)
+    return state, config, meta, task_name, policy, option
+
+
+def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None, episodes: int = 100,
+                 step: int | str = "best", split: str = "test",
+                 n_additional: int | None = None) -> dict:
+    """Greedy evaluation of a saved HCLM run, e.g. on more clutter (paper Table III).
+
+    Args:
+      run_dir: an HCLM run directory (``checkpoints/`` and ``results.json`` inside); its
+        ``results.json`` names the task and the pick&place option (the BC run or the oracle).
+      task_name: task to run (default: the run's); a cluttered task with the same clean task,
+        or a ``Task`` object (then ``n_additional`` must be None).
+      episodes: episodes on ``split`` seeds, ``num_envs`` at a time.
+      step: "best", "latest" or an epoch.
+      split: "test" or "validation".
+      n_additional: grey cubes in the scene (``ClutterConfig.n_additional``, 6..16; default:
+        the task's default). The paper trains with 6 and tests 6..16.
+    Returns:
+      ``evaluate``'s dict plus task, method (``method_name``), n_additional, epoch,
+      pick_place_option.
+    Raises:
+      checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
+    """
+    from hclm_jax.env import tasks
+
+    task_obj = task_name if isinstance(task_name, Task) else None
+    state, config, meta, task_name, policy, option = load_run(
+        run_dir, task_obj.name if task_obj is not None else task_name, step)
+    cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
+    if n_additional is not None and (task_obj is not None or not cluttered):
+        raise ValueError("n_additional applies to named cluttered tasks only")
+    if task_obj is not None:
+        task, n_cubes = task_obj, None
+    else:
+        task_cfg = tasks.config_with_clutter(task_name, n_additional)
+        task = task_name if n_additional is None else tasks.make(task_name, task_cfg)
+        n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
+    rt = _runtime_for(task, config, policy)
+    split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
+    ev = evaluate(rt, state.variables, split_seeds)
+    return {"task": task_name, "method": method_name(config, option), "n_additional": n_cubes,
+            "epoch": int(meta["step"]), "pick_place_option": option, **ev}
