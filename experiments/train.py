@@ -2,11 +2,12 @@
 
     python -m experiments.train --task block-insertion --method transporter|two-stream
         [--demos N] [--steps S] [--batch-size B] [--run-dir DIR] [--data-dir DIR]
-        [--preset small|default] [--clip-weights FILE] [--test-episodes N] [--resume]
+        [--preset small|cpu|default] [--clip-weights FILE] [--test-episodes N] [--resume]
         [--time-budget MINUTES]
     python -m experiments.train --task cluttered-block-insertion [--method hclm|romannet-demo]
         [--ablation no-hierarchy|no-tsus|no-seq|alternating] [--options bc|oracle]
-        [--option-checkpoint DIR] [--epochs N] [--preset small|default] ...
+        [--option-checkpoint DIR] [--epochs N] [--preset small|cpu|default] ...
+    ... [--set KEY=VALUE ...] [--list-settings]   (any field of the run's typed config)
 
 (issues 4 and 5; DESIGN sections 8 and 9). On a cluttered task the pipeline collects demos and
 trains the clean task's two-stream BC option first when they are missing.
