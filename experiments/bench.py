@@ -112,7 +112,6 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     import numpy as np
 
     from hclm_jax.env import env as E
-    from hclm_jax.env import heightmap
     from hclm_jax.env.scene import SceneConfig
     from hclm_jax.env.task import BlocksTask
 
