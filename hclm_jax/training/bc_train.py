@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax.networks.transporter import TransporterConfig
+from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
 from hclm_jax.training import checkpoints, curves, metrics as metrics_lib, presets
 
 # Re-exported: the pieces now live in bc_config (settings), bc_update (state and update) and
@@ -57,7 +57,7 @@ from hclm_jax.training.bc_update import (
     update_step)
 
 __all__ = [  # the re-exported names above, and this module's own
-    "BEST_METRIC", "CPU_LEARNING_RATE", "CPU_WIDTH", "METHODS", "TRANSITION_KEYS", "TrainConfig",
+    "PickNet", "PlaceNet", "BEST_METRIC", "CPU_LEARNING_RATE", "CPU_WIDTH", "METHODS", "TRANSITION_KEYS", "TrainConfig",
     "config_from_checkpoint", "network_config", "preset_config", "TransporterAgent",
     "greedy_actions", "load_agent", "params_policy", "NetState", "Networks", "TrainState",
     "abstract_train_state", "default_init", "init_train_state", "make_chunk_fn", "make_networks",
