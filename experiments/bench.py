@@ -5,6 +5,7 @@
         [--batch-size 100]
     python -m experiments.bench --what train [--presets cpu,default] [--algorithms
         bc-transporter,bc-two-stream,hclm] [--online-rotations touched,all] [--iters 3]
+    ... --what env|oracle [--set KEY=VALUE ...] [--list-settings]
 
 ``--what env``: primitives/s (one primitive = push or pick&place, settling and the heightmap of
 the result included) and heightmaps/s against batch size, physics steps and simulated seconds
@@ -21,6 +22,11 @@ push).
 
 ``--what train``: FLOPs, memory, compile time and updates/s of one BC or HCLM update per preset,
 and the projected H100 wall time of the preset's protocol (``experiments.bench_train``).
+
+``--set`` (``--what env`` and ``oracle``) changes the benchmarked env, dotted: ``env.*``
+(``EnvConfig``), ``scene.*`` (``SceneConfig``, after ``--timestep``) and, for ``--what oracle``,
+``task.*`` (each task's config; a key must suit every task given); ``--list-settings`` prints
+the keys. The settings are recorded in the JSON lines.
 """
 from __future__ import annotations
 
@@ -29,8 +35,10 @@ import json
 import resource
 import sys
 import time
+from typing import Sequence
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments import cli_types
 from hclm_jax import runtime
 
 
@@ -41,6 +49,11 @@ def _peak_memory_bytes() -> int:
     if "peak_bytes_in_use" in stats:
         return int(stats["peak_bytes_in_use"])
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # CPU: process RSS
+
+
+def _settings_record(settings: Sequence[str]) -> dict:
+    """``{"settings": [...]}`` for a JSON row if ``--set`` was given, else {}."""
+    return {"settings": list(settings)} if settings else {}
 
 
 def _record(out, row: dict) -> None:
@@ -107,17 +120,33 @@ def _compile_all(batch_sizes, reset, step, acts, render) -> dict:
     return res
 
 
-def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | None = None):
+def timestep_scene(timestep: float | None):
+    """``SceneConfig()``, with ``timestep`` (s) and a contact solref of at least 2 timesteps if
+    ``timestep`` is given (``--timestep``)."""
+    from hclm_jax.env.scene import SceneConfig
+
+    return SceneConfig() if timestep is None else SceneConfig(
+        timestep=timestep, contact_solref=max(SceneConfig.contact_solref, 2 * timestep))
+
+
+def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | None = None,
+              roots: dict | None = None, settings: Sequence[str] = ()):
+    """Primitives/s and more of loose blocks against batch size (module docstring).
+
+    ``roots``: ``{"env": EnvConfig, "scene": SceneConfig}`` built by ``--set`` (its scene
+    replaces ``timestep``'s), None: the defaults; ``settings``: the ``--set`` strings, recorded
+    in each row.
+    """
     import jax
     import numpy as np
 
     from hclm_jax.env import env as E
-    from hclm_jax.env.scene import SceneConfig
     from hclm_jax.env.task import BlocksTask
 
-    scene_config = SceneConfig() if timestep is None else SceneConfig(
-        timestep=timestep, contact_solref=max(SceneConfig.contact_solref, 2 * timestep))
-    env = E.Env(BlocksTask(n_blocks=n_blocks), scene_config=scene_config)
+    if roots is None:
+        env = E.Env(BlocksTask(n_blocks=n_blocks), scene_config=timestep_scene(timestep))
+    else:
+        env = E.Env(BlocksTask(n_blocks=n_blocks), roots["env"], roots["scene"])
     reset = jax.jit(jax.vmap(env.reset))
     step = jax.jit(jax.vmap(env.step))
     acts = jax.jit(random_actions)
@@ -172,7 +201,7 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
                 "compile_s": fns["compile_s"], "reset_run_s": t_reset_run,
                 "first_step_s": t_first_step,
                 "peak_memory_mb": _peak_memory_bytes() / 2**20, "iters": iters,
-                "physics_failed_envs": failed, "timestep": dt,
+                "physics_failed_envs": failed, "timestep": dt, **_settings_record(settings),
             }
         except Exception as e:  # noqa: BLE001  (report OOM and go on with the next size)
             msg = str(e).splitlines()[0][:200]
@@ -187,8 +216,13 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     return rows
 
 
-def bench_oracle(task_names, episodes: int, batch_size: int, out):
-    """Oracle success and speed per task (see the module docstring); returns the rows."""
+def bench_oracle(task_names, episodes: int, batch_size: int, out, roots=None,
+                 settings: Sequence[str] = ()):
+    """Oracle success and speed per task (see the module docstring); returns the rows.
+
+    ``roots``: per task, its ``{"task", "env", "scene"}`` configs built by ``--set``; None: the
+    defaults. ``settings``: the ``--set`` strings, recorded in each row.
+    """
     from hclm_jax.env import tasks
     from hclm_jax.env.env import Env
     from hclm_jax.training import rollout, seeds
@@ -199,9 +233,12 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out):
           f"{'steps/s':>8} {'compile s':>9}")
     rows = []
     b = min(batch_size, episodes)
-    for name in task_names:
+    for i, name in enumerate(task_names):
         try:
-            env = Env(tasks.make(name))
+            if roots is None:
+                env = Env(tasks.make(name))
+            else:
+                env = Env(tasks.make(name, roots[i]["task"]), roots[i]["env"], roots[i]["scene"])
             t0 = time.perf_counter()
             rollout.run_oracle_episodes(env, seeds.validation_seeds(b), b)
             t_warm = time.perf_counter() - t0
@@ -219,7 +256,8 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out):
                "ended_invalid": int(res.ended_invalid.sum()),
                "episodes_per_s": len(res.success) / res.wall_s, "demos_per_s": n_ok / res.wall_s,
                "env_steps_per_s": res.env_steps / res.wall_s, "wall_s": res.wall_s,
-               "warmup_s": t_warm, "max_steps": int(env.task.max_steps)}
+               "warmup_s": t_warm, "max_steps": int(env.task.max_steps),
+               **_settings_record(settings)}
         rows.append(row)
         print(f"{name:<34} {row['success_rate']:>8.2f} {row['mean_episode_length']:>8.2f} "
               f"{row['episodes_per_s']:>8.2f} {row['demos_per_s']:>8.2f} "
@@ -253,7 +291,14 @@ def main(argv=None):
                    help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
     p.add_argument("--env-steps-per-s", type=float, default=None,
                    help="--what train: env steps/s assumed on the GPU (default 26.8, measured)")
+    cli_types.add_settings_arguments(
+        p, "env.* (EnvConfig, e.g. env.primitive.settle_steps=60), scene.* (SceneConfig, e.g. "
+           "scene.solver_iterations=6; after --timestep), and for --what oracle task.* (each "
+           "task's config, e.g. task.clutter.n_additional=8); not for --what train")
     args = p.parse_args(argv)
+    if args.what == "train" and (args.settings or args.list_settings):
+        p.error("--set and --list-settings apply to --what env and oracle; --what train "
+                "benchmarks the presets' configs")
     if args.what == "train":
         from experiments import bench_train as bt
 
@@ -280,8 +325,10 @@ def main(argv=None):
             p.error(f"unknown task(s) {', '.join(bad)}; valid tasks: {', '.join(tasks.names())}")
         if args.episodes < 1 or args.batch_size < 1:
             p.error("--episodes and --batch-size must be >= 1")
+        roots = cli_types.check_env_settings(p, args, names)
         runtime.enable_compilation_cache()
-        bench_oracle(names, args.episodes, args.batch_size, args.out)
+        bench_oracle(names, args.episodes, args.batch_size, args.out,
+                     roots if args.settings else None, args.settings)
         return
     try:
         sizes = [int(s) for s in args.batch_sizes.split(",") if s.strip()]
@@ -291,10 +338,12 @@ def main(argv=None):
         p.error("--batch-sizes must list positive integers")
     if args.blocks < 1 or args.iters < 1:
         p.error("--blocks and --iters must be >= 1")
-    runtime.enable_compilation_cache()
     if args.timestep is not None and not 0 < args.timestep <= 0.01:
         p.error("--timestep must be in (0, 0.01] (the servos are unstable beyond 0.01 s)")
-    bench_env(sizes, args.blocks, args.iters, args.out, args.timestep)
+    roots = cli_types.check_env_settings(p, args, [None], timestep_scene(args.timestep))[0]
+    runtime.enable_compilation_cache()
+    bench_env(sizes, args.blocks, args.iters, args.out, args.timestep,
+              roots if args.settings else None, args.settings)
 
 
 if __name__ == "__main__":

@@ -2,11 +2,16 @@
 
     python -m experiments.collect_demos --task NAME --episodes N --out DIR
         [--batch-size B] [--seed-start S] [--max-attempts M] [--overwrite]
+        [--set KEY=VALUE ...] [--list-settings]
 
 Runs the task's oracle on train seeds ``2 (S + i)``, B envs at a time, keeps only successful
 episodes until N are collected, and writes them as a ``hclm-demos`` dataset to DIR. Gives up
 (exit 1, nothing written) if fewer than N succeeded within M attempted episodes (default 2 N + B).
 An existing DIR is never replaced without ``--overwrite``. Exit code 2: bad arguments.
+
+``--set`` changes the env the demos come from, dotted: ``task.*`` (the task's config, recorded
+as the dataset's ``task_config``), ``env.*`` (``EnvConfig``) and ``scene.*`` (``SceneConfig``);
+the dataset does not record ``env.*`` and ``scene.*``. ``--list-settings`` prints every key.
 """
 from __future__ import annotations
 
@@ -14,6 +19,7 @@ import argparse
 import sys
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments import cli_types
 from experiments.cli_types import non_negative_int, positive_int
 
 
@@ -32,9 +38,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-attempts", type=positive_int, default=None,
                    help="cap on oracle episodes run (default 2 * episodes + batch size)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    cli_types.add_settings_arguments(p)
     args = p.parse_args(argv)
     if args.task not in tasks.names():
         p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(tasks.names())}")
+    args.roots = cli_types.check_env_settings(p, args, [args.task])[0]
     if args.max_attempts is not None and args.max_attempts < args.episodes:
         p.error(f"--max-attempts ({args.max_attempts}) must be >= --episodes ({args.episodes})")
     from pathlib import Path
@@ -54,8 +62,8 @@ def main(argv=None) -> int:
     from hclm_jax.env.env import Env
     from hclm_jax.training import demos
 
-    config = tasks.default_config(args.task)
-    env = Env(tasks.make(args.task, config))
+    config = args.roots["task"]
+    env = Env(tasks.make(args.task, config), args.roots["env"], args.roots["scene"])
     print(f"collecting {args.episodes} demos of {args.task} on {runtime.device_description()}, "
           f"batch {args.batch_size}", flush=True)
     res = demos.collect_demos(env, args.episodes, args.batch_size, seed_start=args.seed_start,

@@ -3,6 +3,7 @@
     python -m experiments.evaluate --task block-insertion --checkpoint DIR [--episodes N]
         [--step best|latest|K] [--split test|validation] [--batch-size B] [--out FILE]
         [--policy option|pp-random-push|pp-object-push] [--n-additional K]
+        [--set KEY=VALUE ...] [--list-settings]
 
 DIR is a run directory, its ``checkpoints/`` directory or one ``step_*`` directory. Runs N
 greedy episodes (default 100) on the test seeds, prints the success rate and mean episode length
@@ -18,6 +19,12 @@ pixels only (this project's variant before session 6).
 An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
 own pick&place option; ``--n-additional K`` changes the number of grey cubes (6..16) for the
 generalization test of the paper's Table III (trained with 6).
+
+``--set`` changes the evaluation env, dotted: ``task.*`` (the task's config, after
+``--n-additional``: ``--n-additional 8`` is ``--set task.clutter.n_additional=8``), ``env.*``
+(``EnvConfig``) and ``scene.*`` (``SceneConfig``); ``--list-settings`` prints every key. An HCLM
+run keeps its own env and scene settings and takes ``task.*`` only. The settings are recorded in
+the JSON.
 """
 from __future__ import annotations
 
@@ -27,6 +34,7 @@ import time
 from pathlib import Path
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments import cli_types
 from experiments.cli_types import positive_int
 
 
@@ -51,6 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--n-additional", type=positive_int, default=None,
                    help="grey cubes in a cluttered task (6..16; default: the task's 6)")
     p.add_argument("--progress", action="store_true", help="progress bar over episodes")
+    cli_types.add_settings_arguments(p)
     args = p.parse_args(argv)
     if args.task not in tasks.names():
         p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(tasks.names())}")
@@ -59,6 +68,7 @@ def parse_args(argv=None) -> argparse.Namespace:
             args.step = int(args.step)
         except ValueError:
             p.error(f"--step must be best, latest or an integer, got {args.step!r}")
+    cli_types.check_env_settings(p, args, [args.task])
     return args
 
 
@@ -85,10 +95,11 @@ def main(argv=None) -> int:
     split_seeds = (seeds.test_seeds if args.split == "test" else seeds.validation_seeds)(args.episodes)
     t0 = time.perf_counter()
     batch = min(args.batch_size, args.episodes)
-    if args.policy == "option" and args.n_additional is None:
+    if args.policy == "option" and args.n_additional is None and not args.settings:
         evaluate = bc_train.make_env_evaluator(args.task, batch, args.progress)
         out = evaluate(agent, split_seeds)
     else:
+        from hclm_jax.env import tasks
         from hclm_jax.env.env import Env
         from hclm_jax.training import baselines, rollout
 
@@ -96,7 +107,9 @@ def main(argv=None) -> int:
         if args.policy in ("pp-random-push", "pp-object-push"):
             start = "uniform" if args.policy == "pp-random-push" else "objects"
             policy = baselines.alternating_policy(policy, push_start=start)
-        res = rollout.run_episodes(Env(_task(args)), policy, split_seeds, batch,
+        roots = _roots(args)
+        env = Env(tasks.make(args.task, roots["task"]), roots["env"], roots["scene"])
+        res = rollout.run_episodes(env, policy, split_seeds, batch,
                                    progress_bar=args.progress, params=agent.variables)
         out = bc_train.summarize_episodes(res.success, res.length,
                                           {"env_steps_per_s": res.env_steps / max(res.wall_s, 1e-9)})
@@ -107,6 +120,7 @@ def main(argv=None) -> int:
                                         and config.network.two_stream.use_clip),
               "policy": args.policy, "n_additional": args.n_additional,
               "checkpoint": str(args.checkpoint), "step": step, "split": args.split,
+              **_settings_record(args),
               **out, "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
     print(f"{args.task} ({args.split}, {out['episodes']} episodes, step {step}): "
           f"success rate {out['success_rate']:.3f}, mean episode length {out['mean_length']:.2f}")
@@ -119,11 +133,20 @@ def main(argv=None) -> int:
     return 0
 
 
-def _task(args):
-    """The task of ``args.task``, with ``--n-additional`` grey cubes if given."""
+def _roots(args) -> dict:
+    """The evaluation env's roots (``cli_types.env_roots``): the task's config with
+    ``--n-additional`` grey cubes if given, then ``--set`` (checked while parsing)."""
+    from hclm_jax import overrides
     from hclm_jax.env import tasks
 
-    return tasks.make(args.task, tasks.config_with_clutter(args.task, args.n_additional))
+    roots = {**cli_types.env_roots(args.task),
+             "task": tasks.config_with_clutter(args.task, args.n_additional)}
+    return overrides.apply(roots, args.settings)
+
+
+def _settings_record(args) -> dict:
+    """``{"settings": [...]}`` for the result JSON if ``--set`` was given, else {}."""
+    return {"settings": list(args.settings)} if args.settings else {}
 
 
 def _write(path: Path, result: dict) -> None:
@@ -144,10 +167,24 @@ def _evaluate_hclm(args) -> int:
         print("error: --policy applies to BC checkpoints; an HCLM run uses its own option",
               file=sys.stderr)
         return 2
+    other = sorted(cli_types.settings_roots(args.settings) - {"task"})
+    if other:
+        print(f"error: --set {', '.join(r + '.*' for r in other)} applies to BC checkpoints; an "
+              "HCLM run keeps its own env and scene settings (task.* may be set)", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     try:
-        out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
-                                     args.split, args.n_additional)
+        if args.settings:
+            from hclm_jax.env import tasks
+
+            task_cfg = _roots(args)["task"]
+            out = hrl_train.evaluate_run(args.checkpoint, tasks.make(args.task, task_cfg),
+                                         args.episodes, args.step, args.split)
+            cluttered = args.task.startswith(tasks.CLUTTERED_PREFIX)
+            out["n_additional"] = int(task_cfg.clutter.n_additional) if cluttered else 0
+        else:
+            out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
+                                         args.split, args.n_additional)
     except checkpoints.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -155,6 +192,7 @@ def _evaluate_hclm(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     result = {"checkpoint": str(args.checkpoint), "split": args.split, **out,
+              **_settings_record(args),
               "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
     print(f"{args.task} ({args.split}, {out['episodes']} episodes, epoch {out['epoch']}, "
           f"{out['n_additional']} grey cubes): success rate {out['success_rate']:.3f}, mean "

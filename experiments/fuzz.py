@@ -1,7 +1,7 @@
 """Random primitives on every task, checked for simulator defects (issue 15).
 
     python -m experiments.fuzz [--tasks a,b] [--primitives 500] [--batch-size 8] [--seed 0]
-        [--ray-every 10] [--out FILE.jsonl]
+        [--ray-every 10] [--out FILE.jsonl] [--set KEY=VALUE ...] [--list-settings]
 
 Per task: ``--primitives`` random primitives in batches of ``--batch-size`` worlds (pushes and
 pick&places from uniformly random pixels with random angle bins; one action in eight is out of
@@ -21,6 +21,10 @@ range, to exercise the env's clipping), worlds reset as their episodes end. Coun
 
 Prints one line per task and writes JSON lines to ``--out``; exits 1 if any failure count is
 non-zero, 2 on bad arguments.
+
+``--set`` changes every task's env, dotted: ``task.*`` (each task's config; a key must suit
+every task given), ``env.*`` (``EnvConfig``), ``scene.*`` (``SceneConfig``); ``--list-settings``
+prints the keys valid for every task given.
 """
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ import sys
 import time
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
+from experiments import cli_types
 from experiments.cli_types import positive_int
 
 FELL_Z = -0.02  # m: an object centre this far below the table top fell through it
@@ -109,8 +114,12 @@ def _ray_mismatch(env, state) -> float:
 
 
 def fuzz_task(name: str, primitives: int, batch: int, seed: int = 0, ray_every: int = 10,
-              max_penetration: float = 0.01) -> dict:
-    """Counts of one task (module docstring)."""
+              max_penetration: float = 0.01, roots: dict | None = None) -> dict:
+    """Counts of one task (module docstring).
+
+    ``roots``: the env's ``{"task", "env", "scene"}`` configs (``cli_types.env_roots`` with
+    ``--set`` applied); None: the defaults.
+    """
     import jax
     import numpy as np
 
@@ -118,7 +127,10 @@ def fuzz_task(name: str, primitives: int, batch: int, seed: int = 0, ray_every: 
     from hclm_jax.env import tasks
     from hclm_jax.training import rollout
 
-    env = E.Env(tasks.make(name))
+    if roots is None:
+        env = E.Env(tasks.make(name))
+    else:
+        env = E.Env(tasks.make(name, roots["task"]), roots["env"], roots["scene"])
     benv = E.BatchedEnv(env)
     checks = _checks(env, max_penetration)
     key = jax.random.PRNGKey(seed)
@@ -163,6 +175,7 @@ def main(argv=None) -> int:
                    help="compare world 0's heightmap with mjx.ray every N batched steps (0: never)")
     p.add_argument("--max-penetration", type=float, default=0.01, help="m (default 0.01)")
     p.add_argument("--out", default=None, help="append JSON lines here")
+    cli_types.add_settings_arguments(p)
     args = p.parse_args(argv)
     names = tasks.names() if args.tasks is None else [t for t in args.tasks.split(",") if t]
     bad = [t for t in names if t not in tasks.names()]
@@ -171,12 +184,15 @@ def main(argv=None) -> int:
                 f"{', '.join(tasks.names())}")
     if args.ray_every < 0 or args.max_penetration <= 0:
         p.error("--ray-every must be >= 0 and --max-penetration > 0")
+    all_roots = cli_types.check_env_settings(p, args, names)
     runtime.enable_compilation_cache()
     print(f"device: {runtime.device_description()}")
     any_failed = False
-    for name in names:
+    for name, roots in zip(names, all_roots):
         row = fuzz_task(name, args.primitives, args.batch_size, args.seed, args.ray_every,
-                        args.max_penetration)
+                        args.max_penetration, roots if args.settings else None)
+        if args.settings:
+            row["settings"] = list(args.settings)
         any_failed |= row["failed"]
         print(f"{name:<32} " + " ".join(f"{k}={row[k]}" for k in FAILURES + ("clipped",))
               + f" max_depth={row['max_penetration_m'] * 1000:.1f}mm "

@@ -3,6 +3,7 @@ headless (``MUJOCO_GL=egl``), a perspective view; ``--gif`` records a short epis
 primitives from the perspective camera.
 
     python -m experiments.render [--task NAME] [--seed 0] [--out renders] [--gif] [--steps 4]
+        [--set KEY=VALUE ...] [--list-settings]
     python -m experiments.render --checkpoint RUN [--task NAME] [--seed S] --gif
 
 ``--task`` takes any registered task name, or ``blocks`` (12 loose blocks, the default). Files:
@@ -14,6 +15,10 @@ first test seed) of its task (or ``--task``): one heightmap frame per step with 
 primitive drawn on it (pick&place: pick circle red, place circle green with the rotation bin;
 push: a yellow arrow from its start along its direction), and the last frame with the outcome.
 Files: ``OUT/<task>_<run name>_seed<S>_policy.gif`` and the frames as one PNG strip.
+
+``--set`` changes the scene of a task (not of a ``--checkpoint`` episode, which runs the run's
+own settings), dotted: ``task.*`` (the task's config; not for ``blocks``), ``env.*``
+(``EnvConfig``) and ``scene.*`` (``SceneConfig``); ``--list-settings`` prints every key.
 """
 from __future__ import annotations
 
@@ -25,6 +30,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import hclm_jax  # noqa: E402,F401  (XLA:CPU deadlock guard)
+from experiments import cli_types  # noqa: E402
 from hclm_jax import runtime  # noqa: E402
 
 
@@ -41,13 +47,15 @@ def heightmap_image(obs):
     return np.concatenate([rgb, np.repeat(grey[..., None], 3, axis=-1)], axis=1)
 
 
-def make_task(name: str):
+def make_task(name: str, config=None):
+    """Task ``name`` (``config``: its task config, None: the default), or 12 loose blocks for
+    ``blocks`` (no config)."""
     from hclm_jax.env import tasks
     from hclm_jax.env.task import BlocksTask
 
     if name == "blocks":
         return BlocksTask(n_blocks=12)
-    return tasks.make(name)
+    return tasks.make(name, config)
 
 
 def world_model(scene, fields):
@@ -213,6 +221,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=4, help="primitives in the --gif episode (default 4)")
     p.add_argument("--checkpoint", default=None, metavar="RUN",
                    help="render a greedy test episode of this trained BC or HCLM run (with --gif)")
+    cli_types.add_settings_arguments(
+        p, "task.* (the task's config; not for blocks), env.* (EnvConfig), scene.* (SceneConfig), "
+           "e.g. task.clutter.n_additional=12 or env.primitive.push_length=0.12; not with --checkpoint")
     args = p.parse_args(argv)
     valid = ("blocks",) + tasks.names()
     task_given = any(a == "--task" or a.startswith("--task=") for a in (argv or sys.argv[1:]))
@@ -223,6 +234,10 @@ def main(argv=None):
     if ((Path(args.out).exists() and not Path(args.out).is_dir())
             or Path(args.out).suffix.lower() in (".png", ".gif", ".jpg", ".jpeg")):
         p.error(f"--out {args.out} looks like a file; --out names a directory for the pictures")
+    if args.checkpoint is not None and (args.settings or args.list_settings):
+        p.error("--set and --list-settings apply to a task's scene; a --checkpoint episode runs "
+                "the run's own settings")
+    roots = cli_types.check_env_settings(p, args, [None if args.task == "blocks" else args.task])[0]
     runtime.enable_compilation_cache()
     if args.checkpoint is not None:
         from hclm_jax.training import checkpoints
@@ -249,7 +264,7 @@ def main(argv=None):
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = E.Env(make_task(args.task))
+    env = E.Env(make_task(args.task, roots.get("task")), roots["env"], roots["scene"])
     stem = f"{args.task}_seed{args.seed}"
     state = jax.jit(env.reset)(jax.random.PRNGKey(args.seed))
     mocap = (state.pstate.data.mocap_pos, state.pstate.data.mocap_quat)

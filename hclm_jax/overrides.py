@@ -8,6 +8,13 @@ annotated type: ``int``, ``float``, ``bool`` (true/false/1/0), ``str``, ``Litera
 ``X | None`` ("none" gives None), tuples (``1,2,3`` or ``(1, 2, 3)``). An unknown field, a
 section given a value, or a value of the wrong type raises ``OverrideError`` naming the key,
 the expected type and, for an unknown field, the valid ones.
+
+The config may also be a mapping of root names to config dataclasses, for a command that builds
+several (``experiments.evaluate``: ``{"task": ..., "env": EnvConfig(), "scene": SceneConfig()}``):
+
+    apply(roots, ["task.clutter.n_additional=8", "env.push_reward_weight=0.5"])
+
+returns a new dict; the first part of each key names the root.
 """
 from __future__ import annotations
 
@@ -16,7 +23,7 @@ import dataclasses
 import functools
 import types
 import typing
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 
 class OverrideError(ValueError):
@@ -120,8 +127,33 @@ def split(setting: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+def _replace_root(roots: dict, key: str, text: str) -> None:
+    root, _, rest = key.partition(".")
+    if root not in roots:
+        valid = ", ".join(f"{r}.*" for r in roots)
+        raise OverrideError(f"unknown config root {root!r} in {key!r} (roots: {valid})")
+    if not rest:
+        _parse(text, type(roots[root]), key)  # raises: a section, not a value
+    roots[root] = _replace(roots[root], rest.split("."), text, key)
+
+
 def apply(config, settings: Sequence[str]):
-    """``config`` with each ``KEY=VALUE`` of ``settings`` applied in order (see module doc)."""
+    """``config`` with each ``KEY=VALUE`` of ``settings`` applied in order (see module doc).
+
+    Args:
+      config: a config dataclass, or a mapping of root names to config dataclasses (keys then
+        start with a root name).
+      settings: ``KEY=VALUE`` strings; later ones win.
+    Returns:
+      the new config (a new dict for a mapping; the input is unchanged).
+    Raises:
+      OverrideError: an unknown key or root, a section given a value, or a bad value.
+    """
+    if isinstance(config, Mapping):
+        roots = dict(config)
+        for setting in settings:
+            _replace_root(roots, *split(setting))
+        return roots
     for setting in settings:
         key, text = split(setting)
         config = _replace(config, key.split("."), text, key)
@@ -129,7 +161,10 @@ def apply(config, settings: Sequence[str]):
 
 
 def field_paths(config, prefix: str = "") -> list[str]:
-    """Every settable dotted key of ``config`` (for help texts and error messages)."""
+    """Every settable dotted key of ``config`` (a config dataclass or a mapping of root names
+    to them; for help texts and error messages)."""
+    if isinstance(config, Mapping):
+        return [k for root, value in config.items() for k in field_paths(value, f"{prefix}{root}.")]
     out = []
     for name in _fields(config):
         value = getattr(config, name)

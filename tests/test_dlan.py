@@ -53,7 +53,7 @@ def test_full_size_shapes_and_frozen_clip():
     n_frozen = sum(int(np.prod(p.shape)) for p, f in zip(jax.tree_util.tree_leaves(v["params"]), frozen) if f)
     assert n_frozen == 23_527_264  # one RN50 trunk, shared by both branches
     # Diagonal padding keeps every image pixel in every bin.
-    diag = dlan.DLANConfig(padded_side=dlan.diagonal_side(workspace.IMAGE_SHAPE))
+    diag = dlan.DLANConfig(padded_side=dlan.diagonal_side(workspace.IMAGE_SHAPE), push_end_margin=None)
     assert diag.side == 358
     assert bool(jnp.all(jnp.sum(dlan.valid_push_mask(diag), axis=(1, 2)) >= 320 * 160 * 0.99))
 
@@ -109,7 +109,7 @@ def test_push_frames_follow_the_push_frame_convention():
     u1, v1, _ = dlan.image_to_map_pixel(14, 8, 3, TINY)
     assert int(u1) == int(u0) and int(v1) - int(v0) == 4
     # Map 0 valid pixels are exactly the image; every bin holds most of it.
-    valid = dlan.valid_push_mask(TINY)
+    valid = dlan.push_start_mask(TINY)
     assert valid.shape == (12, 32, 32) and int(valid[0].sum()) == 32 * 16
     np.testing.assert_array_equal(valid[0, :, 8:24], True)
     assert bool(jnp.all(valid.sum(axis=(1, 2)) >= 0.9 * 32 * 16))
@@ -157,3 +157,36 @@ def test_grconvnet_push_net_in_the_push_map_frame():
         dlan.DLANConfig(image_shape=(30, 16), push_network="grconvnet")
     with pytest.raises(ValueError, match="push_network"):
         dlan.DLANConfig(push_network="mlp")
+
+
+def test_valid_pushes_end_inside_the_workspace():
+    """A push DLAN may choose ends (push_length along its world direction) inside the image
+    shrunk by push_end_margin; pushes that start in the image but end outside are masked, and
+    margin None gives back every push that starts in the image."""
+    cfg = dlan.DLANConfig(image_shape=(80, 40), push_end_margin=0.03)
+    px = cfg.pixel_size
+    assert px == pytest.approx(0.0125)
+    start = np.asarray(dlan.push_start_mask(cfg))
+    valid = np.asarray(dlan.valid_push_mask(cfg))
+    assert valid.sum() > 0.2 * start.sum() and not np.any(valid & ~start)
+    kk, uu, vv = np.nonzero(start)
+    row, col, _ = dlan.map_to_image_pixel(jnp.asarray(kk), jnp.asarray(uu), jnp.asarray(vv), cfg)
+    theta = np.asarray(workspace.bin_to_angle(kk, cfg.n_rotations))
+    length = cfg.push_length / px
+    end_row = np.asarray(row) + length * np.sin(theta)  # world y runs along rows, x along columns
+    end_col = np.asarray(col) + length * np.cos(theta)
+    m = cfg.push_end_margin / px
+    slack = 1.5  # nearest-pixel rounding of the rotated frames
+    inside_in = ((end_row >= m - slack) & (end_row <= 80 - 1 - m + slack)
+                 & (end_col >= m - slack) & (end_col <= 40 - 1 - m + slack))
+    inside_out = ((end_row >= m + slack) & (end_row <= 80 - 1 - m - slack)
+                  & (end_col >= m + slack) & (end_col <= 40 - 1 - m - slack))
+    ok = valid[kk, uu, vv]
+    assert np.all(inside_in[ok]), "a valid push ends outside the shrunk workspace"
+    assert np.all(ok[inside_out]), "a push well inside the workspace was masked"
+    # Every bin keeps pushes, and margin None is the start mask.
+    assert np.all(valid.sum(axis=(1, 2)) > 0)
+    off = dlan.DLANConfig(image_shape=(80, 40), push_end_margin=None)
+    np.testing.assert_array_equal(np.asarray(dlan.valid_push_mask(off)), start)
+    with pytest.raises(ValueError, match="push_end_margin"):
+        dlan.DLANConfig(push_end_margin=-0.01)

@@ -11,6 +11,8 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LAYERS = {  # package -> the hclm_jax packages it must not import
     "hclm_jax/workspace.py": ("env", "networks", "algorithms", "training"),
+    "hclm_jax/config_checks.py": ("env", "networks", "algorithms", "training"),
+    "hclm_jax/overrides.py": ("env", "networks", "algorithms", "training"),
     "hclm_jax/env": ("networks", "algorithms", "training"),
     "hclm_jax/networks": ("env", "algorithms", "training"),
     "hclm_jax/algorithms": ("training",),

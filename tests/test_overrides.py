@@ -84,3 +84,86 @@ def test_cli_lists_the_keys(capsys):
     assert e.value.code == 0
     keys = capsys.readouterr().out.split()
     assert "train.hrl.replay.batch_size" in keys and "num_envs" in keys
+
+
+def test_roots_of_several_configs():
+    """A mapping of named roots (the env CLIs' task.* / env.* / scene.*)."""
+    from hclm_jax.env import tasks
+    from hclm_jax.env.env import EnvConfig
+
+    roots = {"task": tasks.default_config("cluttered-block-insertion"), "env": EnvConfig()}
+    out = overrides.apply(roots, ["task.clutter.n_additional=9", "env.push_reward_weight=0.5",
+                                  "env.primitive.push_length=0.12"])
+    assert out["task"].clutter.n_additional == 9 and out["env"].push_reward_weight == 0.5
+    assert out["env"].primitive.push_length == 0.12 and out["task"].pos_eps == roots["task"].pos_eps
+    assert roots["task"].clutter.n_additional == 6  # the input is unchanged
+    keys = overrides.field_paths(roots)
+    assert "task.clutter.n_additional" in keys and "env.primitive.settle_steps" in keys
+    for setting, message in [("tsk.pos_eps=1", r"unknown config root 'tsk'.*task\.\*, env\.\*"),
+                             ("task=1", "task is a config section, not a value.*task.pos_eps"),
+                             ("task.pos_ep=1", "unknown config field 'task.pos_ep'.*task.pos_eps"),
+                             ("env.success_threshold=2",
+                              r"EnvConfig.success_threshold must be in \[0, 1\], got 2.0")]:
+        with pytest.raises(overrides.OverrideError, match=message):
+            overrides.apply(roots, [setting])
+
+
+# Per CLI: arguments that reach the settings check, a key --list-settings must print, a key it
+# must not print (a task.* key not every given task has), a bad --set and its message.
+CLI_SETTINGS = {
+    "evaluate": (["--task", "cluttered-block-insertion", "--checkpoint", "no-such-run"],
+                 "task.clutter.n_additional", "task.zone_min", "task.pos_ep=0.02",
+                 "--set: unknown config field 'task.pos_ep' (BlockInsertionConfig has: "),
+    "collect_demos": (["--task", "place-red-in-green", "--episodes", "1", "--out", "demos"],
+                      "task.max_bowls", "task.yaw_bins", "task.max_bowls=9",
+                      "--set: task.max_bowls=9: PlaceRedInGreenConfig.max_bowls must be in [1, 4], got 9"),
+    "fuzz": (["--tasks", "block-insertion,packing-boxes", "--out", "fuzz.jsonl"],
+             "task.clutter.n_additional", "task.pos_eps", "task.pos_eps=0.02",
+             "--set: task packing-boxes: unknown config field 'task.pos_eps'"),
+    "render": (["--task", "blocks", "--out", "pictures"], "env.primitive.push_length",
+               "task.max_steps", "task.max_steps=3", "--set: unknown config root 'task'"),
+    "bench": (["--what", "oracle", "--tasks", "block-stacking", "--out", "bench.jsonl"],
+              "task.z_eps", "task.max_bowls", "scene.timestep=fast",
+              "--set: scene.timestep: 'fast' is not a float"),
+}
+
+
+def _cli(name, args, cwd):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "JAX_LOG_COMPILES": "1",
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    return subprocess.run([sys.executable, "-m", f"experiments.{name}", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("name", sorted(CLI_SETTINGS))
+def test_every_env_cli_lists_and_checks_its_settings(name, tmp_path):
+    """--list-settings prints the task.* / env.* / scene.* keys; a bad --set is one line and
+    exit 2; neither compiles anything (JAX_LOG_COMPILES would log it) nor writes a file."""
+    args, listed, unlisted, bad, message = CLI_SETTINGS[name]
+    out = _cli(name, [*args, "--list-settings"], tmp_path)
+    assert out.returncode == 0, out.stderr
+    keys = out.stdout.split()
+    assert listed in keys and unlisted not in keys
+    assert "env.push_reward_weight" in keys and "scene.timestep" in keys
+    err = _cli(name, [*args, "--set", bad], tmp_path)
+    assert err.returncode == 2 and message in err.stderr.strip().splitlines()[-1], err.stderr
+    assert "Traceback" not in err.stderr
+    assert "Compiling" not in out.stderr + err.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_settings_are_refused_where_they_cannot_apply(capsys):
+    from experiments import bench, render
+
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--what", "train", "--set", "env.push_reward_weight=0.5"])
+    assert e.value.code == 2 and "--what env and oracle" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        render.main(["--task", "block-insertion", "--checkpoint", "run", "--gif", "--list-settings"])
+    assert e.value.code == 2 and "a --checkpoint episode runs the run's own settings" in capsys.readouterr().err

@@ -133,6 +133,31 @@ def test_config_validation():
     assert T.make("cluttered-block-insertion", cfg).pool[-1] == ("block", 16)
 
 
+def test_every_task_config_shares_the_base():
+    """Every task's config is a ``TaskConfig`` (episode lengths, edge margin, clutter and their
+    checks in one place), and a task reads its pool, clutter cubes, episode length and reset
+    settling from it."""
+    import dataclasses
+
+    from hclm_jax.env.tasks.base import TaskConfig
+
+    for name in T.names():
+        cfg = T.default_config(name)
+        assert isinstance(cfg, TaskConfig)
+        assert [f.name for f in dataclasses.fields(cfg)][:4] == [
+            "max_steps", "cluttered_max_steps", "edge_margin", "clutter"]
+        for field in ("max_steps", "cluttered_max_steps"):
+            with pytest.raises(ValueError, match=f"{type(cfg).__name__}.{field} must be >= 1, got 0"):
+                dataclasses.replace(cfg, **{field: 0})
+    cfg = BI.default_config()
+    base = (("l_block", 1), ("l_fixture", 1))
+    assert cfg.pool(base, False) == base and cfg.pool(base, True) == base + (("block", 6),)
+    np.testing.assert_array_equal(cfg.clutter_objects(base, True), np.arange(2, 8))
+    assert cfg.clutter_objects(base, False).shape == (0,)
+    assert (cfg.episode_steps(False), cfg.episode_steps(True)) == (3, 8)
+    assert (cfg.reset_settle_steps(False), cfg.reset_settle_steps(True)) == (0, 150)
+
+
 def test_drop_clutter_columns_never_interpenetrate():
     scene = SimpleNamespace()
     n_obj = 2 + 16

@@ -26,6 +26,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env.reward import stp_reward
 from hclm_jax.env import heightmap, kinematics, layout, physics, primitives
@@ -43,7 +44,8 @@ class EnvConfig:
     Attributes:
       primitive: timing and geometry of the primitives.
       mat_rgb: colour of the workspace mat in the heightmap.
-      success_threshold: progress above this ends the episode as a success (DESIGN: 0.99).
+      success_threshold: progress above this ends the episode as a success (DESIGN: 0.99; in
+        [0, 1]).
       push_reward_weight: W(push) of the STP reward (paper section IV-D: 0.75).
       pick_place_reward_weight: W(pick&place) of the STP reward (paper: 1).
       task_failure_reward: the reward of an action that makes the task unrecoverable (a target
@@ -51,8 +53,8 @@ class EnvConfig:
         paper gives no value: -1 is STP's largest regress, the whole task lost). Without it a
         push that shoves the target off the table "lowered an object" and earned +0.75, and
         the push option learned to do that (docs/design-notes.md "Task failure reward").
-      guard_max_speed: an object faster than this (m/s) marks the physics as failed.
-      guard_max_distance: an object farther than this (m) from the origin marks it failed.
+      guard_max_speed: an object faster than this (m/s, > 0) marks the physics as failed.
+      guard_max_distance: an object farther than this (m, > 0) from the origin marks it failed.
     """
 
     primitive: primitives.PrimitiveConfig = primitives.PrimitiveConfig()
@@ -63,6 +65,11 @@ class EnvConfig:
     task_failure_reward: float = -1.0
     guard_max_speed: float = 10.0
     guard_max_distance: float = 5.0
+
+    def __post_init__(self):
+        check.in_range(self, "success_threshold", 0, 1)
+        check.above(self, "guard_max_speed", 0, unit="m/s")
+        check.above(self, "guard_max_distance", 0, unit="m")
 
 
 @struct.dataclass

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env import kinematics, physics, suction
 from hclm_jax.env.scene import Scene
@@ -40,19 +41,21 @@ class PrimitiveConfig:
     """Timing and geometry of the primitives (our choices: Ravens moves by fixed step sizes).
 
     Attributes:
-      control_substeps: physics steps per control update (IK and new joint targets).
-      transit_time: seconds of each transit above a point (segments 0 and 3).
-      descent_time: seconds of each descent (segments 1 and 4; early stop on contact).
-      lift_time: seconds of each lift (segments 2 and 5).
-      push_time: seconds of the horizontal push (0.15 m in 0.35 s = 0.43 m/s).
-      approach_height: the descent starts this far (m) above the heightmap height at the point.
-      descent_depth: it may go this far (m) below the heightmap height before giving up.
-      travel_clearance: transit height = highest point of the scene + held object + this (m).
-      push_length: length (m) of the push (paper: 15 cm).
-      push_height: height (m) of the cup bottom above the table while pushing on the table.
-      settle_steps: cap on control steps of settling after a primitive.
-      settle_speed: objects slower than this (m/s) count as settled (DESIGN section 5: 5e-3).
-      lowered_threshold: a push succeeded if some object's top came down by more than this (m).
+      control_substeps: physics steps per control update (IK and new joint targets; >= 1).
+      transit_time: seconds of each transit above a point (segments 0 and 3; > 0).
+      descent_time: seconds of each descent (segments 1 and 4; early stop on contact; > 0).
+      lift_time: seconds of each lift (segments 2 and 5; > 0).
+      push_time: seconds of the horizontal push (0.15 m in 0.35 s = 0.43 m/s; > 0).
+      approach_height: the descent starts this far (m, >= 0) above the heightmap height at the
+        point.
+      descent_depth: it may go this far (m, >= 0) below the heightmap height before giving up.
+      travel_clearance: transit height = highest point of the scene + held object + this (m, >= 0).
+      push_length: length (m) of the push (paper: 15 cm; > 0).
+      push_height: height (m, >= 0) of the cup bottom above the table while pushing on the table.
+      settle_steps: cap on control steps of settling after a primitive (>= 0).
+      settle_speed: objects slower than this (m/s, > 0) count as settled (DESIGN section 5: 5e-3).
+      lowered_threshold: a push succeeded if some object's top came down by more than this
+        (m, >= 0).
     """
 
     control_substeps: int = 2
@@ -68,6 +71,17 @@ class PrimitiveConfig:
     settle_steps: int = 40
     settle_speed: float = 5e-3
     lowered_threshold: float = 0.01
+
+    def __post_init__(self):
+        check.at_least(self, "control_substeps", 1)
+        for name in ("transit_time", "descent_time", "lift_time", "push_time"):
+            check.above(self, name, 0, unit="s")
+        for name in ("approach_height", "descent_depth", "travel_clearance", "push_height",
+                     "lowered_threshold"):
+            check.at_least(self, name, 0, unit="m")
+        check.above(self, "push_length", 0, unit="m")
+        check.at_least(self, "settle_steps", 0)
+        check.above(self, "settle_speed", 0, unit="m/s")
 
     def control_dt(self, timestep: float) -> float:
         return self.control_substeps * timestep

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 
 MJCF_DIR = Path(__file__).resolve().parents[2] / "mjcf"
@@ -75,13 +76,9 @@ class SceneConfig:
     park_spacing: float = 0.35
 
     def __post_init__(self):
-        if not self.timestep > 0:
-            raise ValueError(f"SceneConfig.timestep must be > 0, got {self.timestep}")
-        if self.contact_solref < 2 * self.timestep:
-            raise ValueError(
-                f"SceneConfig.contact_solref ({self.contact_solref}) must be at least twice the "
-                f"timestep ({self.timestep}) for stable contacts"
-            )
+        check.above(self, "timestep", 0, unit="s")
+        check.require(self, "contact_solref", self.contact_solref >= 2 * self.timestep,
+                      f">= twice the timestep ({self.timestep} s) for stable contacts")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

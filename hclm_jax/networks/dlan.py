@@ -26,7 +26,8 @@ Push-map frame (the frame of ``q_push``; conventions of ``networks.push_frame``)
    value of a push in direction bin k starting at the point shown at pixel (u, v) of rotated map
    k. ``map_to_image_pixel`` gives its image pixel (``push_frame.push_map_to_image`` on the S x S
    shape, minus the padding offset); ``image_to_map_pixel`` the inverse (nearest pixels). Map
-   pixels that show padding (outside the image) are invalid pushes: ``valid_push_mask``.
+   pixels that show padding (outside the image) are invalid pushes, and so (by default) are
+   pushes whose end point leaves the workspace: ``valid_push_mask``.
    ``q_targets.seq_target`` and ``exploration.select_push`` take these maps as they are, with
    ``map_shape = (K, S, S)``.
 
@@ -76,6 +77,14 @@ class DLANConfig:
         (``GRConvPushNet``; the RoManNet-demo baseline's push network). S must then be a
         multiple of 4.
       grconvnet: the GR-ConvNet's settings (used with ``push_network="grconvnet"`` only).
+      push_length: length (m) of a push; must equal the env's ``PrimitiveConfig.push_length``
+        (paper: 15 cm; the HCLM runtime checks it). Only the end-point mask uses it.
+      push_end_margin: a push is valid only if its end point (``push_length`` along its
+        direction from the start pixel) lies inside the image shrunk by this margin (m) on every
+        side (ours, docs/design-notes.md "Pushes that end inside the workspace": the paper's
+        push may start anywhere; at CPU scale about a third of HCLM's test episodes ended with
+        the target shoved off the table). 0.03: a 4 cm block pushed ahead of the cup keeps its
+        centre on the table. None: every push that starts in the image is valid.
     """
 
     two_stream: TwoStreamConfig = dataclasses.field(default_factory=TwoStreamConfig)
@@ -87,6 +96,8 @@ class DLANConfig:
     rotation_order: int = 1
     push_network: str = "two-stream"
     grconvnet: GRConvNetConfig = dataclasses.field(default_factory=GRConvNetConfig)
+    push_length: float = 0.15
+    push_end_margin: float | None = 0.03
 
     def __post_init__(self):
         if self.push_network not in PUSH_NETWORKS:
@@ -110,6 +121,12 @@ class DLANConfig:
                                              or self.padded_side < max(self.image_shape)):
             raise ValueError(f"DLANConfig.padded_side must be None or an int >= max(image_shape)="
                              f"{max(self.image_shape)}, got {self.padded_side!r}")
+        if not (isinstance(self.push_length, (int, float)) and self.push_length > 0):
+            raise ValueError(f"DLANConfig.push_length must be > 0 (m), got {self.push_length!r}")
+        if self.push_end_margin is not None and not (
+                isinstance(self.push_end_margin, (int, float)) and self.push_end_margin >= 0):
+            raise ValueError("DLANConfig.push_end_margin must be None or >= 0 (m), got "
+                             f"{self.push_end_margin!r}")
         if self.rotation_order not in (0, 1):
             raise ValueError(f"DLANConfig.rotation_order must be 0 or 1, got {self.rotation_order}")
 
@@ -117,6 +134,11 @@ class DLANConfig:
     def uses_clip(self) -> bool:
         """Whether the network has a CLIP trunk to load (the two-stream one with ``use_clip``)."""
         return self.push_network == "two-stream" and self.two_stream.use_clip
+
+    @property
+    def pixel_size(self) -> float:
+        """Side (m) of one observation pixel: the workspace's y extent over H (square pixels)."""
+        return (workspace.Y_BOUNDS[1] - workspace.Y_BOUNDS[0]) / self.image_shape[0]
 
     @property
     def side(self) -> int:
@@ -334,9 +356,38 @@ def image_to_push_frames(image: Array, config: DLANConfig, fill=0) -> Array:
     return jnp.where(inside, vals, jnp.asarray(fill, image.dtype))
 
 
-def valid_push_mask(config: DLANConfig) -> Array:
+def push_start_mask(config: DLANConfig) -> Array:
     """[K, S, S] bool: map pixels whose push starts inside the image (``map_to_image_pixel``)."""
     return image_to_push_frames(jnp.ones(config.image_shape, bool), config, False)
+
+
+def push_end_mask(config: DLANConfig) -> Array:
+    """[K, S, S] bool: map pixels whose push ENDS inside the image shrunk by
+    ``config.push_end_margin`` (all True when it is None).
+
+    In map k a push runs along +column (``push_frame``), so it ends ``L = round(push_length /
+    pixel_size)`` columns to the right of its start: the mask is the shrunk image gathered into
+    the push frames, shifted left by L columns (False where the end leaves the square).
+    """
+    k, s, _ = config.map_shape
+    if config.push_end_margin is None:
+        return jnp.ones((k, s, s), bool)
+    h, w = config.image_shape
+    m = int(math.ceil(config.push_end_margin / config.pixel_size - 1e-6))
+    inner = jnp.zeros((h, w), bool)
+    if 2 * m < min(h, w):
+        inner = inner.at[m:h - m, m:w - m].set(True)
+    ends = image_to_push_frames(inner, config, False)
+    shift = int(round(config.push_length / config.pixel_size))
+    if shift >= s:
+        return jnp.zeros((k, s, s), bool)
+    return jnp.pad(ends[:, :, shift:], ((0, 0), (0, 0), (0, shift)), constant_values=False)
+
+
+def valid_push_mask(config: DLANConfig) -> Array:
+    """[K, S, S] bool: the pushes DLAN may choose and learn: ``push_start_mask`` (starts inside
+    the image) and ``push_end_mask`` (ends inside the workspace, unless the margin is None)."""
+    return push_start_mask(config) & push_end_mask(config)
 
 
 def invalid_to(q_push: Array, config: DLANConfig, value: float = -jnp.inf) -> Array:

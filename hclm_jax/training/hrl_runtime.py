@@ -19,7 +19,10 @@ from hclm_jax.algorithms import hrl
 from hclm_jax.algorithms.hrl import HRLBatch, HRLTrainConfig, HRLTrainState
 from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH
 from hclm_jax.algorithms.replay import PrioritizedBuffer, make_prioritized_buffer
+from hclm_jax.env import tasks
 from hclm_jax.env.env import PICK_PLACE, PUSH, Action, BatchedEnv, Env, EnvConfig, EnvState
+from hclm_jax.training import bc_policy  # the option's policy, not the BC trainer
+from hclm_jax.training import rollout
 from hclm_jax.training import seeds as seeds_lib
 
 from hclm_jax.training.hclm_config import ORACLE, HCLMConfig
@@ -196,9 +199,6 @@ class _Runtime:
     """The env and the jitted pieces of a run (built once per ``run_hclm``)."""
 
     def __init__(self, task_name: str, config: HCLMConfig, pick_place_policy):
-        from hclm_jax.env import tasks
-        from hclm_jax.training import rollout
-
         self.config = config
         self.option_arg = pick_place_policy  # what the caller passed (cache check)
         hc = config.hrl
@@ -207,6 +207,10 @@ class _Runtime:
                             task_failure_reward=hc.task_failure_reward)
         task = tasks.make(task_name) if isinstance(task_name, str) else task_name
         self.env = Env(task, env_cfg)
+        push_length = env_cfg.primitive.push_length
+        if config.train.dlan.push_length != push_length:
+            raise ValueError(f"DLANConfig.push_length ({config.train.dlan.push_length} m) must equal "
+                             f"the env's push length ({push_length} m): the push mask assumes it")
         self.batched = BatchedEnv(self.env)
         if isinstance(pick_place_policy, str):
             if pick_place_policy != ORACLE:
@@ -276,8 +280,6 @@ def _runtime_for(task, config: HCLMConfig, pick_place_policy) -> _Runtime:
 
 def _episode_keys(first: int, n: int) -> tuple[Array, np.ndarray]:
     """Reset keys of train episodes first..first+n-1 and their seeds."""
-    from hclm_jax.training import rollout
-
     seeds = seeds_lib.train_seeds(n, first)
     reset_keys, _ = rollout.episode_keys(seeds)
     return reset_keys, seeds
@@ -285,8 +287,6 @@ def _episode_keys(first: int, n: int) -> tuple[Array, np.ndarray]:
 
 def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
     """(policy or "oracle", description) of the frozen pick&place option."""
-    from hclm_jax.env import tasks
-
     if pick_place_policy is not None:
         if isinstance(pick_place_policy, str):
             return pick_place_policy, "oracle (task's scripted oracle: the oracle-options ablation)"
@@ -299,8 +299,6 @@ def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
             f"HCLM needs a frozen pick&place option for {task_name!r}: pass pick_place_policy, or "
             f"set HCLMConfig.pick_place_checkpoint to a BC run of the clean task; train one with "
             f"`python -m experiments.train --task {clean} --method two-stream`")
-    from hclm_jax.training import bc_policy  # the option's policy, not the BC trainer
-
     agent, bc_cfg, step = bc_policy.load_agent(config.pick_place_checkpoint, "best")
     if bc_cfg.task != clean:
         raise ValueError(f"pick_place_checkpoint {config.pick_place_checkpoint} was trained on "

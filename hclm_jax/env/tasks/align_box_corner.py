@@ -22,11 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
 from hclm_jax.env import scene as scene_lib
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
+from hclm_jax.env.tasks.base import TaskConfig
 
 NAME = "align-box-corner"
 BROWN_RGBA = (156 / 255, 117 / 255, 95 / 255, 1.0)  # Ravens' brown
@@ -35,46 +37,43 @@ MARKER_ARM = 0.06  # length (m) of the marker's arms (mjcf/objects/corner.xml)
 
 
 @dataclasses.dataclass(frozen=True)
-class AlignBoxCornerConfig:
-    """Settings of align-box-corner.
+class AlignBoxCornerConfig(TaskConfig):
+    """Settings of align-box-corner (``TaskConfig`` documents the common fields).
 
     Attributes:
-      size_low, size_high: box side ranges (m), x, y, z (Ravens: 5-15, 5-15, 1-6 cm).
-      density: box density (kg/m^3); ours: the template's 0.1 kg per 10 x 10 x 3.5 cm.
-      pos_eps: xy tolerance (m) of the match (Ravens: 0.01).
-      rot_eps_deg: yaw tolerance (degrees) of the match (Ravens: 15).
-      max_steps: clean episode length (Ravens: 3).
-      cluttered_max_steps: cluttered episode length (ours, DESIGN section 6: 8).
-      edge_margin: clearance (m) between footprints (the box; the marker's target quadrant) and
-        the workspace edges / the y = 0 line (ours).
+      max_steps: 3 (Ravens).
+      cluttered_max_steps: 8 (ours, DESIGN section 6).
+      edge_margin: 0.02 m, between the footprints (the box; the marker's target quadrant) and
+        the workspace edges / the y = 0 line.
+      size_low, size_high: box side ranges (m), x, y, z (Ravens: 5-15, 5-15, 1-6 cm); three
+        positive sides each, low <= high, high at most 20 cm (x, y) and 10 cm (z).
+      density: box density (kg/m^3, > 0); ours: the template's 0.1 kg per 10 x 10 x 3.5 cm.
+      pos_eps: xy tolerance (m) of the match (Ravens: 0.01; > 0).
+      rot_eps_deg: yaw tolerance (degrees) of the match (Ravens: 15; > 0).
       min_visible_pixels: the oracle needs at least this many visible pixels of the box (ours).
-      clutter: grey cubes of the cluttered version.
     """
 
+    max_steps: int = 3
+    cluttered_max_steps: int = 8
     size_low: tuple[float, float, float] = (0.05, 0.05, 0.01)
     size_high: tuple[float, float, float] = (0.15, 0.15, 0.06)
     density: float = 0.1 / (0.1 * 0.1 * 0.035)
     pos_eps: float = 0.01
     rot_eps_deg: float = 15.0
-    max_steps: int = 3
-    cluttered_max_steps: int = 8
-    edge_margin: float = 0.02
     min_visible_pixels: int = 16
-    clutter: C.ClutterConfig = C.ClutterConfig()
 
     def __post_init__(self):
+        super().__post_init__()
         lo, hi = np.asarray(self.size_low, float), np.asarray(self.size_high, float)
-        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo <= 0) or np.any(hi < lo):
-            raise ValueError(
-                f"AlignBoxCornerConfig.size_low/size_high must be 3 positive sides with low <= high, "
-                f"got {self.size_low} and {self.size_high}"
-            )
-        if hi[:2].max() > 0.2 or hi[2] > 0.1:
-            raise ValueError("AlignBoxCornerConfig: box sides must stay <= 20 cm (xy) and 10 cm (z)")
-        if self.pos_eps <= 0 or self.rot_eps_deg <= 0 or self.density <= 0:
-            raise ValueError("AlignBoxCornerConfig.pos_eps, rot_eps_deg and density must be > 0")
-        if self.max_steps < 1 or self.cluttered_max_steps < 1:
-            raise ValueError("AlignBoxCornerConfig max steps must be >= 1")
+        sides = (self.size_low, self.size_high)
+        check.require(self, "size_low/size_high",
+                      lo.shape == (3,) and hi.shape == (3,) and np.all(lo > 0) and np.all(hi >= lo),
+                      "3 positive sides (m) each, with low <= high", sides)
+        check.require(self, "size_high", hi[:2].max() <= 0.2 and hi[2] <= 0.1,
+                      "at most 0.2 m (x, y) and 0.1 m (z)")
+        check.above(self, "pos_eps", 0, unit="m")
+        check.above(self, "rot_eps_deg", 0)
+        check.above(self, "density", 0, unit="kg/m^3")
 
 
 def default_config() -> AlignBoxCornerConfig:
@@ -100,12 +99,12 @@ class AlignBoxCorner(Task):
         self.config, self.cluttered = config, bool(cluttered)
         base = (("box", 1), ("corner", 1))
         self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = base + (C.clutter_pool(config.clutter) if cluttered else ())
+        self.pool = config.pool(base, cluttered)
         self.box, self.marker = 0, 1
         self.targets = np.array([self.box], np.int32)
-        self.clutter = C.clutter_objects(base, config.clutter) if cluttered else np.zeros(0, np.int32)
-        self.max_steps = config.cluttered_max_steps if cluttered else config.max_steps
-        self.reset_settle_steps = config.clutter.settle_steps if cluttered else 0
+        self.clutter = config.clutter_objects(base, cluttered)
+        self.max_steps = config.episode_steps(cluttered)
+        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = {"box": tuple(0.5 * h for h in config.size_high)}
 
     def resize(self, scene, fields, size):

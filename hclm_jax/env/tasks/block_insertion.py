@@ -20,10 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
+from hclm_jax.env.tasks.base import TaskConfig
 
 NAME = "block-insertion"
 RED_RGBA = (255 / 255, 87 / 255, 89 / 255, 1.0)  # Ravens' red
@@ -33,40 +35,33 @@ FIXTURE_RADIUS = 0.075  # same for the fixture's outer walls (m)
 
 
 @dataclasses.dataclass(frozen=True)
-class BlockInsertionConfig:
-    """Settings of block-insertion.
+class BlockInsertionConfig(TaskConfig):
+    """Settings of block-insertion (``TaskConfig`` documents the common fields).
 
     Attributes:
-      pos_eps: xy tolerance (m) of the match (Ravens: 0.01).
-      rot_eps_deg: yaw tolerance (degrees) of the match (Ravens: 15).
-      max_steps: episode length of the clean task (Ravens: 3).
-      cluttered_max_steps: episode length of the cluttered task (ours, DESIGN section 6: 8).
-      edge_margin: clearance (m) between an object's footprint and the workspace edge or the
-        y = 0 line between the halves (ours: keeps everything reachable and fully in view).
+      max_steps: 3 (Ravens).
+      cluttered_max_steps: 8 (ours, DESIGN section 6).
+      edge_margin: 0.02 m, in [0, 0.1].
+      pos_eps: xy tolerance (m) of the match (Ravens: 0.01; > 0).
+      rot_eps_deg: yaw tolerance (degrees) of the match (Ravens: 15; > 0).
       yaw_bins: the fixture's yaw minus the block's is a multiple of 2 pi / yaw_bins (ours: the
-        36 place bins); 0 draws both yaws independently.
+        36 place bins); 0 draws both yaws independently (>= 0).
       min_visible_pixels: the oracle needs at least this many visible pixels of the block (ours).
-      clutter: grey cubes of the cluttered version.
     """
 
-    pos_eps: float = 0.01
-    rot_eps_deg: float = 15.0
     max_steps: int = 3
     cluttered_max_steps: int = 8
-    edge_margin: float = 0.02
+    pos_eps: float = 0.01
+    rot_eps_deg: float = 15.0
     yaw_bins: int = ws.PLACE_ROTATIONS
     min_visible_pixels: int = 16
-    clutter: C.ClutterConfig = C.ClutterConfig()
 
     def __post_init__(self):
-        if self.pos_eps <= 0 or self.rot_eps_deg <= 0:
-            raise ValueError("BlockInsertionConfig.pos_eps and rot_eps_deg must be > 0")
-        if self.max_steps < 1 or self.cluttered_max_steps < 1:
-            raise ValueError("BlockInsertionConfig max steps must be >= 1")
-        if not 0 <= self.edge_margin <= 0.1:
-            raise ValueError(f"BlockInsertionConfig.edge_margin must be in [0, 0.1] m, got {self.edge_margin}")
-        if self.yaw_bins < 0:
-            raise ValueError(f"BlockInsertionConfig.yaw_bins must be >= 0, got {self.yaw_bins}")
+        super().__post_init__()
+        check.above(self, "pos_eps", 0, unit="m")
+        check.above(self, "rot_eps_deg", 0)
+        check.in_range(self, "edge_margin", 0, 0.1, unit="m")
+        check.at_least(self, "yaw_bins", 0)
 
 
 def default_config() -> BlockInsertionConfig:
@@ -80,12 +75,12 @@ class BlockInsertion(Task):
         self.config, self.cluttered = config, bool(cluttered)
         base = (("l_block", 1), ("l_fixture", 1))
         self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = base + (C.clutter_pool(config.clutter) if cluttered else ())
+        self.pool = config.pool(base, cluttered)
         self.block, self.fixture = 0, 1
         self.targets = np.array([self.block], np.int32)
-        self.clutter = C.clutter_objects(base, config.clutter) if cluttered else np.zeros(0, np.int32)
-        self.max_steps = config.cluttered_max_steps if cluttered else config.max_steps
-        self.reset_settle_steps = config.clutter.settle_steps if cluttered else 0
+        self.clutter = config.clutter_objects(base, cluttered)
+        self.max_steps = config.episode_steps(cluttered)
+        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
 
     def init(self, key, scene, fields):

@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 
 from hclm_jax.env.task import Task
-from hclm_jax.env.tasks import clutter as C
 from hclm_jax.env.tasks import stack_block_pyramid as P
 
 NAME = "block-stacking"
@@ -29,7 +28,7 @@ BLOCK_COLORS = ("blue", "red", "green", "orange", "yellow", "purple", "pink", "c
 TOWER = P.SlotLayout(
     base_template="stacking_base",
     base_half_xy=(0.025, 0.025),
-    slots=tuple((0.0, 0.0, P._level_z(k)) for k in range(3)),
+    slots=tuple((0.0, 0.0, P.level_z(k)) for k in range(3)),
     rows=((0,), (1,), (2,)),
     row_blocks=((0, 1, 2),) * 3,
     shares=(1 / 3, 1 / 3, 1 / 3),
@@ -38,31 +37,12 @@ TOWER = P.SlotLayout(
 
 
 @dataclasses.dataclass(frozen=True)
-class BlockStackingConfig:
-    """Settings of block-stacking (all ours; Ravens has no such task).
-
-    Attributes:
-      pos_eps: xy tolerance (m) of a block on a level (as Ravens' stacking tasks: 0.01).
-      rot_eps_deg: unused by the goal (rotation is ignored); kept for a uniform config.
-      z_eps: height tolerance (m) of a block on a level (half a block).
-      max_steps: episode length of the clean task (DESIGN section 6: 12).
-      cluttered_max_steps: episode length of the cluttered task (DESIGN section 6: 20).
-      edge_margin: clearance (m) between a footprint and the workspace edge or the y = 0 line.
-      block_clearance: clearance radius (m) of each block's centre from the others'.
-      clutter: grey cubes of the cluttered version.
+class BlockStackingConfig(P.SlotStackConfig):
+    """Settings of block-stacking (all ours; Ravens has no such task): those of
+    ``stack_block_pyramid.SlotStackConfig``, with its defaults. ``pos_eps`` is as Ravens'
+    stacking tasks (0.01 m); ``rot_eps_deg`` is unused (the goal ignores rotation) and kept for a
+    uniform config; ``max_steps`` 12 and ``cluttered_max_steps`` 20 are DESIGN section 6's.
     """
-
-    pos_eps: float = 0.01
-    rot_eps_deg: float = 15.0
-    z_eps: float = 0.02
-    max_steps: int = 12
-    cluttered_max_steps: int = 20
-    edge_margin: float = 0.03
-    block_clearance: float = 0.035
-    clutter: C.ClutterConfig = C.ClutterConfig()
-
-    def __post_init__(self):
-        P._check_common(self, "BlockStackingConfig")
 
 
 def default_config() -> BlockStackingConfig:

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
 from hclm_jax.env.scene import Scene
@@ -66,20 +67,11 @@ class ClutterConfig:
     settle_steps: int = 150
 
     def __post_init__(self):
-        lo, hi = N_ADDITIONAL_RANGE
-        if not isinstance(self.n_additional, (int, np.integer)) or not lo <= self.n_additional <= hi:
-            raise ValueError(
-                f"ClutterConfig.n_additional must be an integer in [{lo}, {hi}] (paper), "
-                f"got {self.n_additional!r}"
-            )
-        if self.spacing < 2 * CUBE_HALF:
-            raise ValueError(f"ClutterConfig.spacing must be >= {2 * CUBE_HALF} m (a cube), got {self.spacing}")
-        if self.drop_height < CUBE_HALF:
-            raise ValueError(f"ClutterConfig.drop_height must be >= {CUBE_HALF} m, got {self.drop_height}")
-        if self.spread < 0:
-            raise ValueError(f"ClutterConfig.spread must be >= 0, got {self.spread}")
-        if self.settle_steps < 1:
-            raise ValueError(f"ClutterConfig.settle_steps must be >= 1, got {self.settle_steps}")
+        check.integer(self, "n_additional", *N_ADDITIONAL_RANGE, note="paper")
+        check.at_least(self, "spacing", 2 * CUBE_HALF, unit="m", note="a cube")
+        check.at_least(self, "drop_height", CUBE_HALF, unit="m")
+        check.at_least(self, "spread", 0, unit="m")
+        check.at_least(self, "settle_steps", 1)
 
 
 def clutter_pool(config: ClutterConfig) -> tuple[tuple[str, int], ...]:

@@ -38,11 +38,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
 from hclm_jax.env import layout as L
 from hclm_jax.env import scene as scene_lib
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
+from hclm_jax.env.tasks.base import TaskConfig
 from hclm_jax.env.tasks.stack_block_pyramid import RAVENS_COLORS
 
 NAME = "packing-boxes"
@@ -51,31 +53,33 @@ CONTAINER_RGBA = (0.9, 0.6, 0.3, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
-class PackingBoxesConfig:
-    """Settings of packing-boxes.
+class PackingBoxesConfig(TaskConfig):
+    """Settings of packing-boxes (``TaskConfig`` documents the common fields).
 
     Attributes:
-      zone_min, zone_max: range (m) of the container's outer sides (Ravens: 0.05, 0.3).
+      max_steps: 20 (Ravens).
+      cluttered_max_steps: 30 (ours, DESIGN section 6).
+      zone_min, zone_max: range (m) of the container's outer sides (Ravens: 0.05, 0.3;
+        0 < zone_min <= zone_max <= 0.4).
       zone_height: container and box height (m) (Ravens: 0.05).
       wall: thickness (m) of the container's walls and floor (DESIGN: 2 mm).
-      inset: the split region is the zone shrunk by this (m) per side (Ravens: 0.01).
+      inset: the split region is the zone shrunk by this (m) per side (Ravens: 0.01; > 0, and
+        2 inset < zone_min).
       min_box: smallest box side (m) a split may leave (Ravens' min_object_dim: 0.05).
-      split_margin: gap (m) between the two halves of a split (Ravens: 0.01).
-      max_boxes: boxes in the pool, the most an episode can have (ours).
-      box_density: mass per volume (kg/m^3) of the boxes (ours: the box template's 0.1 kg at
-        10 x 10 x 3.5 cm).
+      split_margin: gap (m) between the two halves of a split (Ravens: 0.01; in [0, min_box)).
+      max_boxes: boxes in the pool, the most an episode can have (ours; in [1, 32]).
+      box_density: mass per volume (kg/m^3, > 0) of the boxes (ours: the box template's 0.1 kg
+        at 10 x 10 x 3.5 cm).
       yaw_bins: each box's yaw minus the container's is a multiple of 2 pi / yaw_bins (ours);
-        0 draws independent yaws.
-      points_per_side: zone-metric sample points per box side (ours).
+        0 draws independent yaws (>= 0).
+      points_per_side: zone-metric sample points per box side (ours; >= 2).
       done_fraction: the oracle counts a box as packed above this fraction inside (ours).
-      max_steps: episode length of the clean task (Ravens: 20).
-      cluttered_max_steps: episode length of the cluttered task (ours, DESIGN section 6: 30).
-      edge_margin: clearance (m) between a footprint and the workspace edge or the y = 0 line.
       box_clearance: clearance (m) added to each box's footprint radius when boxes are laid out.
       min_visible_pixels: the oracle needs this many visible pixels of a box (ours).
-      clutter: grey cubes of the cluttered version.
     """
 
+    max_steps: int = 20
+    cluttered_max_steps: int = 30
     zone_min: float = 0.05
     zone_max: float = 0.3
     zone_height: float = 0.05
@@ -88,27 +92,22 @@ class PackingBoxesConfig:
     yaw_bins: int = ws.PLACE_ROTATIONS
     points_per_side: int = 8
     done_fraction: float = 0.99
-    max_steps: int = 20
-    cluttered_max_steps: int = 30
-    edge_margin: float = 0.02
     box_clearance: float = 0.01
     min_visible_pixels: int = 16
-    clutter: C.ClutterConfig = C.ClutterConfig()
 
     def __post_init__(self):
-        if not 0 < self.zone_min <= self.zone_max <= 0.4:
-            raise ValueError(f"PackingBoxesConfig needs 0 < zone_min <= zone_max <= 0.4 m, got "
-                             f"{self.zone_min}, {self.zone_max}")
-        if not 0 < 2 * self.inset < self.zone_min:
-            raise ValueError("PackingBoxesConfig.inset must be > 0 and leave room in the smallest zone")
-        if self.min_box <= self.split_margin or self.split_margin < 0:
-            raise ValueError("PackingBoxesConfig needs 0 <= split_margin < min_box")
-        if not 1 <= self.max_boxes <= 32:
-            raise ValueError(f"PackingBoxesConfig.max_boxes must be in [1, 32], got {self.max_boxes}")
-        if self.points_per_side < 2 or self.yaw_bins < 0 or self.box_density <= 0:
-            raise ValueError("PackingBoxesConfig: points_per_side >= 2, yaw_bins >= 0, box_density > 0")
-        if self.max_steps < 1 or self.cluttered_max_steps < 1:
-            raise ValueError("PackingBoxesConfig max steps must be >= 1")
+        super().__post_init__()
+        check.require(self, "zone_min/zone_max", 0 < self.zone_min <= self.zone_max <= 0.4,
+                      "0 < zone_min <= zone_max <= 0.4 m", (self.zone_min, self.zone_max))
+        check.require(self, "inset", 0 < 2 * self.inset < self.zone_min,
+                      f"> 0 and < zone_min / 2 = {self.zone_min / 2} m (room in the smallest zone)")
+        check.at_least(self, "split_margin", 0, unit="m")
+        check.require(self, "split_margin", self.split_margin < self.min_box,
+                      f"< min_box = {self.min_box} m")
+        check.in_range(self, "max_boxes", 1, 32)
+        check.at_least(self, "points_per_side", 2)
+        check.at_least(self, "yaw_bins", 0)
+        check.above(self, "box_density", 0, unit="kg/m^3")
 
 
 def default_config() -> PackingBoxesConfig:
@@ -187,13 +186,13 @@ class PackingBoxes(Task):
         k = config.max_boxes
         base = (("container", 1), ("box", k))
         self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = base + (C.clutter_pool(config.clutter) if cluttered else ())
+        self.pool = config.pool(base, cluttered)
         self.container = 0
         self.boxes = np.arange(1, 1 + k, dtype=np.int32)
         self.targets = self.boxes
-        self.clutter = C.clutter_objects(base, config.clutter) if cluttered else np.zeros(0, np.int32)
-        self.max_steps = config.cluttered_max_steps if cluttered else config.max_steps
-        self.reset_settle_steps = config.clutter.settle_steps if cluttered else 0
+        self.clutter = config.clutter_objects(base, cluttered)
+        self.max_steps = config.episode_steps(cluttered)
+        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         h = config.zone_height / 2
         side = config.zone_max / 2 - config.inset
         self.max_half_extent = {"box": (side, side, h), "container": (config.zone_max / 2,) * 2 + (h,)}

@@ -20,9 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax.env import layout as L
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
+from hclm_jax.env.tasks.base import TaskConfig
 
 NAME = "place-red-in-green"
 # Ravens' colour palette (utils.COLORS), as 0..255 RGB.
@@ -46,44 +48,39 @@ def _rgba(rgb):
 
 
 @dataclasses.dataclass(frozen=True)
-class PlaceRedInGreenConfig:
-    """Settings of place-red-in-green.
+class PlaceRedInGreenConfig(TaskConfig):
+    """Settings of place-red-in-green (``TaskConfig`` documents the common fields).
 
     Attributes:
-      max_bowls: largest number of green bowls (Ravens: 3); also the largest number of red blocks.
-      distractor_bowls: largest number of distractor bowls per episode (ours: 2; drawn 0..max).
-      distractor_blocks: largest number of distractor blocks per episode (ours: 3; drawn 0..max).
-        Ravens adds up to 6 distractors of either kind wherever they fit; ours keeps bowls left and
-        blocks right like every other static and target object.
-      pos_eps: xy tolerance (m) between a red block and a bowl centre (Ravens: 0.05).
-      max_steps: clean episode length (Ravens: 10).
-      cluttered_max_steps: cluttered episode length (ours, DESIGN section 6: 12).
-      edge_margin: clearance (m) between footprints and the workspace edges / the y = 0 line.
+      max_steps: 10 (Ravens).
+      cluttered_max_steps: 12 (ours, DESIGN section 6).
+      max_bowls: largest number of green bowls (Ravens: 3; in [1, 4]); also the largest number
+        of red blocks.
+      distractor_bowls: largest number of distractor bowls per episode (ours: 2, in [0, 3];
+        drawn 0..max).
+      distractor_blocks: largest number of distractor blocks per episode (ours: 3, in [0, 6];
+        drawn 0..max). Ravens adds up to 6 distractors of either kind wherever they fit; ours
+        keeps bowls left and blocks right like every other static and target object.
+      pos_eps: xy tolerance (m) between a red block and a bowl centre (Ravens: 0.05; > 0).
       block_clearance: extra clearance (m) between blocks at reset (ours: keeps picks clean).
       min_visible_pixels: the oracle picks only blocks with at least this many visible pixels.
-      clutter: grey cubes of the cluttered version.
     """
 
+    max_steps: int = 10
+    cluttered_max_steps: int = 12
     max_bowls: int = 3
     distractor_bowls: int = 2
     distractor_blocks: int = 3
     pos_eps: float = 0.05
-    max_steps: int = 10
-    cluttered_max_steps: int = 12
-    edge_margin: float = 0.02
     block_clearance: float = 0.01
     min_visible_pixels: int = 16
-    clutter: C.ClutterConfig = C.ClutterConfig()
 
     def __post_init__(self):
-        if not 1 <= self.max_bowls <= 4:
-            raise ValueError(f"PlaceRedInGreenConfig.max_bowls must be in [1, 4], got {self.max_bowls}")
-        if not 0 <= self.distractor_bowls <= 3 or not 0 <= self.distractor_blocks <= 6:
-            raise ValueError("PlaceRedInGreenConfig: distractor_bowls must be in [0, 3], distractor_blocks in [0, 6]")
-        if self.pos_eps <= 0:
-            raise ValueError(f"PlaceRedInGreenConfig.pos_eps must be > 0, got {self.pos_eps}")
-        if self.max_steps < 1 or self.cluttered_max_steps < 1:
-            raise ValueError("PlaceRedInGreenConfig max steps must be >= 1")
+        super().__post_init__()
+        check.in_range(self, "max_bowls", 1, 4)
+        check.in_range(self, "distractor_bowls", 0, 3)
+        check.in_range(self, "distractor_blocks", 0, 6)
+        check.above(self, "pos_eps", 0, unit="m")
 
 
 def default_config() -> PlaceRedInGreenConfig:
@@ -98,14 +95,14 @@ class PlaceRedInGreen(Task):
         nb, ndb, ndk = config.max_bowls, config.distractor_bowls, config.distractor_blocks
         base = (("bowl", nb + ndb), ("block", nb + ndk))
         self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = base + (C.clutter_pool(config.clutter) if cluttered else ())
+        self.pool = config.pool(base, cluttered)
         bowls, blocks = C.pool_ranges(base)
         self.green, self.dist_bowls = bowls[:nb], bowls[nb:]
         self.red, self.dist_blocks = blocks[:nb], blocks[nb:]
         self.targets = self.red
-        self.clutter = C.clutter_objects(base, config.clutter) if cluttered else np.zeros(0, np.int32)
-        self.max_steps = config.cluttered_max_steps if cluttered else config.max_steps
-        self.reset_settle_steps = config.clutter.settle_steps if cluttered else 0
+        self.clutter = config.clutter_objects(base, cluttered)
+        self.max_steps = config.episode_steps(cluttered)
+        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
 
     def init(self, key, scene, fields):

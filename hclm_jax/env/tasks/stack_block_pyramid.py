@@ -27,8 +27,8 @@ pixel farthest from the mask border and place it on that slot turned to the base
 90 deg. The place z comes from the heightmap (the place descent stops when the held block
 touches), so only xy is aimed.
 
-``SlotStackTask`` is shared with block-stacking (``block_stacking.py``): a static base, free
-blocks, rows of slots, row shares and which blocks may fill which row.
+``SlotStackConfig`` and ``SlotStackTask`` are shared with block-stacking (``block_stacking.py``):
+a static base, free blocks, rows of slots, row shares and which blocks may fill which row.
 """
 from __future__ import annotations
 
@@ -40,9 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import config_checks as check
 from hclm_jax.env import layout as L
 from hclm_jax.env.task import OracleAction, Task
 from hclm_jax.env.tasks import clutter as C
+from hclm_jax.env.tasks.base import TaskConfig
 
 NAME = "stack-block-pyramid"
 BLOCK_HALF = 0.02  # half size (m) of a 4 cm block
@@ -65,45 +67,44 @@ BASE_HALF_XY = (0.025, 0.075)  # half footprint (m) of the base, local x and y
 
 
 @dataclasses.dataclass(frozen=True)
-class StackBlockPyramidConfig:
-    """Settings of stack-block-pyramid.
+class SlotStackConfig(TaskConfig):
+    """Settings of a slot-stacking task (stack-block-pyramid, block-stacking); ``TaskConfig``
+    documents the common fields.
 
     Attributes:
-      pos_eps: xy tolerance (m) of a block on a slot (Ravens: 0.01).
-      rot_eps_deg: yaw tolerance (degrees) modulo 90 deg (Ravens: 15).
-      z_eps: height tolerance (m) of a block on a slot (ours: half a block).
-      max_steps: episode length of the clean task (Ravens: 12).
-      cluttered_max_steps: episode length of the cluttered task (ours, DESIGN section 6: 20).
-      edge_margin: clearance (m) between a footprint and the workspace edge or the y = 0 line
-        (ours: keeps everything reachable and fully in view).
-      block_clearance: clearance radius (m) of each block's centre from the others' (ours; a
-        4 cm block's footprint radius is 2.83 cm).
-      clutter: grey cubes of the cluttered version.
+      max_steps: 12 (Ravens' stack-block-pyramid; DESIGN section 6 for block-stacking).
+      cluttered_max_steps: 20 (ours, DESIGN section 6).
+      edge_margin: 0.03 m, in [0, 0.1].
+      pos_eps: xy tolerance (m) of a block on a slot (Ravens: 0.01; > 0).
+      rot_eps_deg: yaw tolerance (degrees) modulo 90 deg (Ravens: 15; > 0); used where the
+        layout checks rotation (``SlotLayout.check_rotation``).
+      z_eps: height tolerance (m) of a block on a slot (ours: half a block; > 0).
+      block_clearance: clearance radius (m) of each block's centre from the others' (ours; at
+        least a 4 cm block's footprint radius, 2.83 cm).
     """
 
-    pos_eps: float = 0.01
-    rot_eps_deg: float = 15.0
-    z_eps: float = 0.02
     max_steps: int = 12
     cluttered_max_steps: int = 20
     edge_margin: float = 0.03
+    pos_eps: float = 0.01
+    rot_eps_deg: float = 15.0
+    z_eps: float = 0.02
     block_clearance: float = 0.035
-    clutter: C.ClutterConfig = C.ClutterConfig()
 
     def __post_init__(self):
-        _check_common(self, "StackBlockPyramidConfig")
+        super().__post_init__()
+        check.above(self, "pos_eps", 0, unit="m")
+        check.above(self, "rot_eps_deg", 0)
+        check.above(self, "z_eps", 0, unit="m")
+        check.in_range(self, "edge_margin", 0, 0.1, unit="m")
+        radius = 2 ** 0.5 * BLOCK_HALF
+        check.require(self, "block_clearance", self.block_clearance >= radius,
+                      f">= {radius:.4f} m (a block's footprint radius)")
 
 
-def _check_common(cfg, name: str) -> None:
-    if cfg.pos_eps <= 0 or cfg.rot_eps_deg <= 0 or cfg.z_eps <= 0:
-        raise ValueError(f"{name}.pos_eps, rot_eps_deg and z_eps must be > 0")
-    if cfg.max_steps < 1 or cfg.cluttered_max_steps < 1:
-        raise ValueError(f"{name} max steps must be >= 1")
-    if not 0 <= cfg.edge_margin <= 0.1:
-        raise ValueError(f"{name}.edge_margin must be in [0, 0.1] m, got {cfg.edge_margin}")
-    if cfg.block_clearance < 2 ** 0.5 * BLOCK_HALF:
-        raise ValueError(f"{name}.block_clearance must be >= {2 ** 0.5 * BLOCK_HALF:.4f} m (a block's "
-                         f"footprint radius), got {cfg.block_clearance}")
+@dataclasses.dataclass(frozen=True)
+class StackBlockPyramidConfig(SlotStackConfig):
+    """Settings of stack-block-pyramid: those of ``SlotStackConfig``, with its defaults."""
 
 
 def default_config() -> StackBlockPyramidConfig:
@@ -138,15 +139,16 @@ class SlotLayout:
         return 1 + max(b for r in self.row_blocks for b in r)
 
 
-def _level_z(level: int) -> float:
+def level_z(level: int) -> float:
+    """Height (m) of the centre of a 4 cm block on level ``level`` (0: on the base) of a stack."""
     return BASE_TOP + BLOCK_HALF + 2 * BLOCK_HALF * level
 
 
 PYRAMID = SlotLayout(
     base_template="pyramid_base",
     base_half_xy=BASE_HALF_XY,
-    slots=((0.0, -0.05, _level_z(0)), (0.0, 0.0, _level_z(0)), (0.0, 0.05, _level_z(0)),
-           (0.0, -0.025, _level_z(1)), (0.0, 0.025, _level_z(1)), (0.0, 0.0, _level_z(2))),
+    slots=((0.0, -0.05, level_z(0)), (0.0, 0.0, level_z(0)), (0.0, 0.05, level_z(0)),
+           (0.0, -0.025, level_z(1)), (0.0, 0.025, level_z(1)), (0.0, 0.0, level_z(2))),
     rows=((0, 1, 2), (3, 4), (5,)),
     row_blocks=((0, 1, 2), (3, 4), (5,)),
     shares=(1 / 2, 1 / 3, 1 / 6),
@@ -212,18 +214,19 @@ class SlotStackTask(Task):
     Goal: {"slots": [S, 3] world slot centres, "yaw": [] base yaw}.
     """
 
-    def __init__(self, name: str, geom: SlotLayout, config, cluttered: bool, colors_rgb, random_colors: bool):
+    def __init__(self, name: str, geom: SlotLayout, config: SlotStackConfig, cluttered: bool, colors_rgb,
+                 random_colors: bool):
         self.config, self.cluttered, self.geom = config, bool(cluttered), geom
         n = geom.n_blocks
         base = ((geom.base_template, 1), ("block", n))
         self.name = ("cluttered-" if cluttered else "") + name
-        self.pool = base + (C.clutter_pool(config.clutter) if cluttered else ())
+        self.pool = config.pool(base, cluttered)
         self.base_obj = 0
         self.blocks = np.arange(1, 1 + n, dtype=np.int32)
         self.targets = self.blocks
-        self.clutter = C.clutter_objects(base, config.clutter) if cluttered else np.zeros(0, np.int32)
-        self.max_steps = config.cluttered_max_steps if cluttered else config.max_steps
-        self.reset_settle_steps = config.clutter.settle_steps if cluttered else 0
+        self.clutter = config.clutter_objects(base, cluttered)
+        self.max_steps = config.episode_steps(cluttered)
+        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
         self.colors = np.asarray(colors_rgb, np.float32)  # [n or more, 3]
         self.random_colors = random_colors
