@@ -47,6 +47,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from hclm_jax import config_checks as check
 from hclm_jax import workspace
 from hclm_jax.networks import image_ops, push_frame, two_stream
 from hclm_jax.networks.grconvnet import GRConvNet, GRConvNetConfig, rgbd_input
@@ -121,12 +122,9 @@ class DLANConfig:
                                              or self.padded_side < max(self.image_shape)):
             raise ValueError(f"DLANConfig.padded_side must be None or an int >= max(image_shape)="
                              f"{max(self.image_shape)}, got {self.padded_side!r}")
-        if not (isinstance(self.push_length, (int, float)) and self.push_length > 0):
-            raise ValueError(f"DLANConfig.push_length must be > 0 (m), got {self.push_length!r}")
-        if self.push_end_margin is not None and not (
-                isinstance(self.push_end_margin, (int, float)) and self.push_end_margin >= 0):
-            raise ValueError("DLANConfig.push_end_margin must be None or >= 0 (m), got "
-                             f"{self.push_end_margin!r}")
+        check.real(self, "push_length", 0.0, low_open=True, unit="m")
+        if self.push_end_margin is not None:
+            check.real(self, "push_end_margin", 0.0, unit="m", note="or None")
         if self.rotation_order not in (0, 1):
             raise ValueError(f"DLANConfig.rotation_order must be 0 or 1, got {self.rotation_order}")
 
