@@ -2,7 +2,6 @@
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -43,29 +42,23 @@ def test_sweep_removes_dead_writers_keeps_live_ones(tmp_path):
     stale_tmp = _fake(tmp_path, f".ds.tmp-{_tag(dead)}-abc123_x")
     live_tmp = _fake(tmp_path, f".ds.tmp-{_tag(live)}-def456yz")
     other_host = _fake(tmp_path, f".ds.tmp-some.other.host-{dead}-ghi789ab")
-    legacy_fresh = _fake(tmp_path, ".ds.tmp-q1w2e3r4")  # older code's name, just written
-    legacy_old = _fake(tmp_path, ".ds.tmp-z9x8c7v6")
-    long_ago = time.time() - demos.LEGACY_STALE_S - 60
-    for root, dirs, files in os.walk(legacy_old):
-        for n in dirs + files:
-            os.utime(os.path.join(root, n), (long_ago, long_ago))
-    os.utime(legacy_old, (long_ago, long_ago))
+    untagged = _fake(tmp_path, ".ds.tmp-q1w2e3r4")  # no writer in the name: never touched
     other_dataset = _fake(tmp_path, f".dsx.tmp-{_tag(dead)}-abc123_x")  # not ds's sibling
     dead_old = _fake(tmp_path, f".ds.old-{_tag(dead)}-123456789")
 
     # ds does not exist yet: the dead writer's .old- sibling may be the last complete copy
     removed = demos.sweep_stale_temp(tmp_path / "ds")
-    assert sorted(removed) == sorted([stale_tmp, legacy_old])
-    for d in (live_tmp, other_host, legacy_fresh, other_dataset, dead_old):
+    assert removed == [stale_tmp]
+    for d in (live_tmp, other_host, untagged, other_dataset, dead_old):
         assert d.is_dir(), d
 
     # a complete write of ds sweeps again; now the dead .old- goes too, live ones stay
     out = demos.write_dataset(tmp_path / "ds", "block-insertion", None, [_episode(3)])
     assert not dead_old.exists()
-    for d in (live_tmp, other_host, legacy_fresh, other_dataset):
+    for d in (live_tmp, other_host, untagged, other_dataset):
         assert d.is_dir(), d
     leftovers = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".ds."))
-    assert leftovers == sorted(d.name for d in (live_tmp, other_host, legacy_fresh))
+    assert leftovers == sorted(d.name for d in (live_tmp, other_host, untagged))
     ds = demos.open_dataset(out, expect_task="block-insertion")
     assert len(ds) == 1 and int(ds.seeds[0]) == 3
 

@@ -89,6 +89,53 @@ def test_high_level_target_and_loss():
     np.testing.assert_allclose(g_t, [0.0, 0.0])
 
 
+def test_pick_place_failure_bootstrap_target():
+    """always_bootstrap takes eta = 1 (ours, off by default); done still stops the bootstrap."""
+    q_t = jnp.array([0.4, 0.8])
+    gamma = 0.5
+    on, off = jnp.bool_(True), jnp.bool_(False)
+    np.testing.assert_allclose(qt.high_level_target(F(0.0), off, q_t, gamma, on), 0.4, rtol=1e-6)
+    np.testing.assert_allclose(qt.high_level_target(F(-0.5), off, q_t, gamma, on), -0.1, rtol=1e-6)
+    np.testing.assert_allclose(qt.high_level_target(F(0.75), off, q_t, gamma, on), 1.15, rtol=1e-6)
+    np.testing.assert_allclose(qt.high_level_target(F(0.0), jnp.bool_(True), q_t, gamma, on), 0.0)
+    np.testing.assert_allclose(qt.high_level_target(F(0.0), off, q_t, gamma, off), 0.0)
+    q_tm1 = jnp.array([0.3, 0.9])
+    td = qt.high_level_td_error(q_tm1, I(HIGH_LEVEL_PICK_PLACE), F(0.0), off, q_t, gamma, on)
+    np.testing.assert_allclose(td, 0.9 - 0.4, rtol=1e-6)
+
+
+def test_pick_place_failure_bootstrap_reaches_only_pick_place_transitions():
+    """HRLConfig.pick_place_failure_bootstrap changes the high-level loss of a failed, non-final
+    pick&place and of nothing else (push transitions, the push loss, final steps)."""
+    from hclm_jax.algorithms import hrl
+    from hclm_jax.networks import dlan
+
+    cfg = hrl.HRLTrainConfig(dlan=dlan.DLANConfig(image_shape=(32, 16), n_rotations=4))
+    on = dataclasses.replace(cfg, hrl=dataclasses.replace(cfg.hrl, pick_place_failure_bootstrap=True))
+    k, s, _ = cfg.dlan.map_shape
+    rng = np.random.default_rng(0)
+    q_push_tm1, q_push_t = (jnp.asarray(rng.normal(size=(k, s, s)), jnp.float32) for _ in range(2))
+    q_high_tm1, q_high_t = jnp.array([0.3, 0.2]), jnp.array([0.6, 0.1])
+    valid = jnp.ones((k, s, s), bool)
+
+    def terms(config, a_high, r, done):
+        return hrl._transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, I(1), I(s // 2),
+                                     I(s // 2), I(a_high), jnp.bool_(False), F(r),
+                                     jnp.bool_(done), I(0), valid=valid, config=config)
+
+    for a_high, r, done in itertools.product((HIGH_LEVEL_PUSH, HIGH_LEVEL_PICK_PLACE),
+                                             (0.0, 0.75), (False, True)):
+        t_off, t_on = terms(cfg, a_high, r, done), terms(on, a_high, r, done)
+        changed = a_high == HIGH_LEVEL_PICK_PLACE and r == 0.0 and not done
+        np.testing.assert_allclose(t_on[0], t_off[0])  # push loss never changes
+        if changed:  # y = 0 + 0.5 * max(0.6, 0.1) = 0.3 instead of 0
+            np.testing.assert_allclose(t_on[3], 0.2 - 0.3, rtol=1e-6)
+            np.testing.assert_allclose(t_off[3], 0.2, rtol=1e-6)
+        else:
+            np.testing.assert_allclose(t_on[1], t_off[1])
+            np.testing.assert_allclose(t_on[3], t_off[3])
+
+
 def test_tsus_gate_truth_table():
     tau = 3
     for before, random_push, positive, is_push in itertools.product([True, False], repeat=4):

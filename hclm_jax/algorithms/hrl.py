@@ -246,9 +246,11 @@ def _transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, k, u, v, a_hig
         gate = q_targets.tsus_gate(epoch, jnp.asarray(hrl.tau), is_push, is_random, r_t)
     else:
         gate = jnp.float32(1.0)
+    always = jnp.logical_not(is_push) & hrl.pick_place_failure_bootstrap  # ours, off by default
     loss_high = q_targets.high_level_loss(q_high_tm1, a_high, r_t, done_t, q_high_t, gate,
-                                          hrl.gamma, hrl.huber_delta)
-    td_high = q_targets.high_level_td_error(q_high_tm1, a_high, r_t, done_t, q_high_t, hrl.gamma)
+                                          hrl.gamma, hrl.huber_delta, always)
+    td_high = q_targets.high_level_td_error(q_high_tm1, a_high, r_t, done_t, q_high_t, hrl.gamma,
+                                            always)
     return loss_push, loss_high, td_push, td_high, gate, is_push
 
 

@@ -211,6 +211,15 @@ class HRLConfig:
         forward gives them) to float tolerance (tests/test_hrl_update.py), at about a third of
         the FLOPs and activation memory. The logged ``train/q_push_max`` is then the maximum
         over the computed bins only. With K < 3 both modes compute every bin.
+      pick_place_failure_bootstrap: True = a pick&place that earns R_t <= 0 without ending the
+        episode still bootstraps in the HIGH-LEVEL target, y_t^H = R_t + gamma * max_a'
+        Q_H(o_t, a') (eta taken as 1 for pick&place only; pushes and the push map keep the
+        paper's eta). A stated departure from the paper (ours, off by default): with a weak
+        pick&place option (about 1 success in 10 attempts in the cluttered scenes at CPU scale)
+        eta makes Q_H(pick&place) about the option's success rate while a push that lowers an
+        object earns 0.75 plus a bootstrap, so the greedy high level pushes to the step limit;
+        a failed but recoverable pick&place leaves the episode going, and this counts what is
+        left of it (docs/design-notes.md "A bootstrap after a failed pick&place").
     """
 
     gamma: float = 0.5
@@ -233,6 +242,7 @@ class HRLConfig:
     use_seq: bool = True
     high_level: str = "learned"
     online_rotations: str = "touched"
+    pick_place_failure_bootstrap: bool = False
 
     @property
     def effective_seq(self) -> SEQConfig:
@@ -249,7 +259,7 @@ class HRLConfig:
     def __post_init__(self):
         check.one_of(self, "high_level", HIGH_LEVEL_MODES)
         check.one_of(self, "online_rotations", ONLINE_ROTATIONS)
-        for name in ("use_tsus", "use_seq"):
+        for name in ("use_tsus", "use_seq", "pick_place_failure_bootstrap"):
             check.boolean(self, name)
         check.real(self, "gamma", 0, 1, high_open=True)
         check.non_negative_int(self, "tau", note="epochs")

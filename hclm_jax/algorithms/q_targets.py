@@ -66,7 +66,8 @@ def bootstrap_weight(r_t: Array, done_t: Array, gamma: float) -> Array:
 # ---------------------------------------------------------------------------------------------
 
 
-def high_level_target(r_t: Array, done_t: Array, q_t: Array, gamma: float) -> Array:
+def high_level_target(r_t: Array, done_t: Array, q_t: Array, gamma: float,
+                      always_bootstrap: Array = False) -> Array:
     """y_t^H = R_t + gamma * eta * (1 - done_t) * max_a' Q_H(o_t, a') (paper eq. y_t^H).
 
     Args:
@@ -74,28 +75,33 @@ def high_level_target(r_t: Array, done_t: Array, q_t: Array, gamma: float) -> Ar
       done_t: [] bool, o_t is terminal (success, max steps or failure).
       q_t: [A] high-level Q values of the next observation (target network), A = 2.
       gamma: discount.
+      always_bootstrap: [] bool, take eta = 1 for this transition (ours, off by default: see
+        ``HRLConfig.pick_place_failure_bootstrap``); done_t still stops the bootstrap.
     Returns:
       [] float32 target, gradient stopped.
     """
     chex.assert_rank([r_t, done_t, q_t], [0, 0, 1])
-    target = jnp.asarray(r_t, jnp.float32) + bootstrap_weight(r_t, done_t, gamma) * jnp.max(q_t)
+    weight = jnp.where(always_bootstrap,
+                       gamma * (1.0 - jnp.asarray(done_t, jnp.float32)),
+                       bootstrap_weight(r_t, done_t, gamma))
+    target = jnp.asarray(r_t, jnp.float32) + weight * jnp.max(q_t)
     return jax.lax.stop_gradient(target)
 
 
 def high_level_td_error(q_tm1: Array, a_tm1: Array, r_t: Array, done_t: Array, q_t: Array,
-                        gamma: float) -> Array:
+                        gamma: float, always_bootstrap: Array = False) -> Array:
     """delta_t^H = Q_H(o_tm1, a_tm1) - y_t^H (paper eq. delta_t^H).
 
     Args:
       q_tm1: [A] high-level Q values of o_tm1 (online network).
       a_tm1: [] int high-level action taken (``HIGH_LEVEL_PUSH`` or ``HIGH_LEVEL_PICK_PLACE``).
-      r_t, done_t, q_t, gamma: as in ``high_level_target``.
+      r_t, done_t, q_t, gamma, always_bootstrap: as in ``high_level_target``.
     Returns:
       [] float32 TD error.
     """
     chex.assert_rank([q_tm1, a_tm1], [1, 0])
     chex.assert_equal_shape([q_tm1, q_t])
-    return q_tm1[a_tm1] - high_level_target(r_t, done_t, q_t, gamma)
+    return q_tm1[a_tm1] - high_level_target(r_t, done_t, q_t, gamma, always_bootstrap)
 
 
 def tsus_gate(epoch: Array, tau: Array, is_push: Array, random_push: Array, reward: Array) -> Array:
@@ -121,18 +127,19 @@ def tsus_gate(epoch: Array, tau: Array, is_push: Array, random_push: Array, rewa
 
 
 def high_level_loss(q_tm1: Array, a_tm1: Array, r_t: Array, done_t: Array, q_t: Array,
-                    gate: Array, gamma: float, huber_delta: float = 1.0) -> Array:
+                    gate: Array, gamma: float, huber_delta: float = 1.0,
+                    always_bootstrap: Array = False) -> Array:
     """L_t^H = gate * H(delta_t^H) (paper eq. L_t^H); ``gate`` is ``tsus_gate`` (1 for pick&place).
 
     Args:
-      q_tm1, a_tm1, r_t, done_t, q_t, gamma: as in ``high_level_td_error``.
+      q_tm1, a_tm1, r_t, done_t, q_t, gamma, always_bootstrap: as in ``high_level_td_error``.
       gate: [] float weight in {0, 1}.
       huber_delta: Huber threshold.
     Returns:
       [] float32 loss (before importance weighting).
     """
     chex.assert_rank(gate, 0)
-    td = high_level_td_error(q_tm1, a_tm1, r_t, done_t, q_t, gamma)
+    td = high_level_td_error(q_tm1, a_tm1, r_t, done_t, q_t, gamma, always_bootstrap)
     return jnp.where(gate > 0, gate * huber_loss(td, huber_delta), 0.0)
 
 

@@ -85,9 +85,6 @@ class DatasetError(Exception):
     """A demo dataset is missing, of the wrong format, version or task, or damaged."""
 
 
-# A hidden sibling of DIR whose name does not carry a writer (written by code older than
-# ``_writer_tag``) is removed only once nothing in it changed for this long.
-LEGACY_STALE_S = 6 * 3600.0
 _WRITING: set[str] = set()  # names of the hidden siblings this process's write_dataset holds now
 
 
@@ -110,57 +107,34 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _newest_mtime(d: Path) -> float:
-    newest = d.lstat().st_mtime
-    for root, dirs, files in os.walk(d):
-        for n in dirs + files:
-            try:
-                newest = max(newest, os.lstat(os.path.join(root, n)).st_mtime)
-            except OSError:
-                pass
-    return newest
-
-
 def sweep_stale_temp(path: str | os.PathLike) -> list[Path]:
     """Remove the hidden ``.NAME.tmp-*`` / ``.NAME.old-*`` siblings of dataset ``path`` that dead
     writers left (a SIGKILLed ``write_dataset``); return the removed paths. Best effort: never raises.
 
     ``write_dataset`` names them ``.NAME.tmp-HOST-PID-XXXXXXXX`` and ``.NAME.old-HOST-PID-NS``.
     One is stale, and removed, if HOST is this host and no process PID runs here (or PID is this
-    process, which is not writing it: a PID reused after a container restart), so a writer still
-    running, such as another process writing the same dataset at the same time, never loses its
-    directory. Any other sibling (another host's on a shared file system, older code's
-    ``.NAME.tmp-XXXXXXXX`` / ``.NAME.old-PID-NS``, a live-looking PID that was reused) is removed
-    only once nothing in it has changed for ``LEGACY_STALE_S`` (a write takes seconds to minutes:
-    the episodes are collected before it starts). An ``.old-`` sibling holds the previous
-    dataset; it is removed only while ``path`` itself is complete (has ``meta.json``), so a writer
-    killed between its two renames never costs the last complete copy.
+    process, which is not writing it: a PID reused after a container restart). A writer still
+    running keeps its directory; siblings of other hosts or with other names are never touched.
+    An ``.old-`` sibling holds the previous dataset; it is removed only while ``path`` itself is
+    complete (has ``meta.json``), so a writer killed between its two renames never costs the last
+    complete copy.
     """
     path = Path(path)
-    parent, name = path.parent, path.name
-    tagged = re.compile(rf"^\.{re.escape(name)}\.(tmp|old)-([A-Za-z0-9._]+)-(\d+)-([A-Za-z0-9_]+)$")
-    legacy = re.compile(rf"^\.{re.escape(name)}\.(tmp|old)-.+$")
-    host = _writer_tag().rsplit("-", 1)[0]
+    host, _ = _writer_tag().rsplit("-", 1)
+    tagged = re.compile(rf"^\.{re.escape(path.name)}\.(tmp|old)-{re.escape(host)}-(\d+)-[A-Za-z0-9_]+$")
     complete = (path / META_FILE).is_file()
     removed = []
     try:
-        entries = list(parent.iterdir())
+        entries = list(path.parent.iterdir())
     except OSError:
         return removed
     for d in entries:
+        m = tagged.match(d.name)
+        if m is None or d.name in _WRITING or (m.group(1) == "old" and not complete):
+            continue  # not a dead writer's, this process is writing it, or the last complete copy
+        pid = int(m.group(2))
         try:
-            m, lm = tagged.match(d.name), legacy.match(d.name)
-            if lm is None or not d.is_dir() or d.is_symlink():
-                continue
-            if lm.group(1) == "old" and not complete:
-                continue
-            if d.name in _WRITING:
-                continue  # this process is writing it (another thread)
-            pid = int(m.group(3)) if m is not None and m.group(2) == host else None
-            stale = pid is not None and (pid == os.getpid() or not _pid_alive(pid))
-            if not stale:
-                stale = time.time() - _newest_mtime(d) > LEGACY_STALE_S
-            if stale:
+            if (pid == os.getpid() or not _pid_alive(pid)) and d.is_dir() and not d.is_symlink():
                 shutil.rmtree(d)
                 removed.append(d)
         except OSError:

@@ -299,13 +299,15 @@ class FreshWorlds:
     next episode.
     """
 
-    def __init__(self, reset: Callable[[Array], EnvState], n: int):
-        self._reset, self.n = reset, n
+    def __init__(self, reset: Callable[[Array], EnvState], n: int,
+                 select: Callable[[Array, EnvState, EnvState], EnvState] = rollout.select_worlds):
+        """``reset``: keys [n, 2] -> states [n]; ``select``: the runtime's jitted
+        ``rollout.select_worlds`` (mask [n], where-true states, where-false states -> states)."""
+        self._reset, self._select, self.n = reset, select, n
         self._block = None  # states of episodes self._first .. self._first + n - 1
         self._first = 0
         self.worlds_reset = 0  # worlds the simulator has reset (statistics)
         self._gather = jax.jit(lambda block, idx: jax.tree.map(lambda x: x[idx], block))
-        self._select = jax.jit(rollout.select_worlds)
 
     def _covering(self, episode: int):
         if self._block is None or not self._first <= episode < self._first + self.n:

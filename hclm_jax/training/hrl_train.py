@@ -229,7 +229,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
                                    epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
     stopped_by_time_budget = False
-    fresh = FreshWorlds(rt.reset, b)  # reset states of the next episodes, b at a time
+    fresh = FreshWorlds(rt.reset, b, rt.select)  # reset states of the next episodes, b at a time
     metrics_lib.status(f"HCLM on {task_name}: epochs {epoch + 1}..{hc.epochs} of "
                        f"{hc.episodes_per_epoch} episodes, {b} worlds, option: {option_name}; "
                        "compiling the env step, DLAN's policy and update")

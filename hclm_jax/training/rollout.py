@@ -293,7 +293,7 @@ def run_episodes(env: Env, policy, seeds: Sequence[int], batch_size: int, record
     steps: list[dict] = []  # the current batch's host steps (record only)
     bar = None
     if progress_bar:
-        from tqdm.auto import tqdm
+        from tqdm.auto import tqdm  # lazy: only runs that draw a bar pay for its import
 
         bar = tqdm(total=len(seeds), desc="episodes", unit="ep")
 
