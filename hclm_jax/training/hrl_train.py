@@ -4,38 +4,12 @@
 level + push option) on batched cluttered envs with the pick&place option frozen, validates after
 each epoch, keeps the best checkpoint by validation success, tests it and writes ``results.json``.
 
-One batched env step (``HCLMConfig.num_envs`` worlds, all always running: done worlds are reset)
-----------------------------------------------------------------------------------------------
-1. ``policy_step`` (jitted): DLAN's ``hrl.act`` on the observation seen by DLAN (the heightmap
-   sampled every ``obs_stride`` pixels, ``dlan_view``) chooses push or pick&place (epsilon
-   ``high_level_epsilon_train`` = 1 in training, the paper's) and a push (argmax, or random with
-   the push epsilon, marked ``is_random`` for TSUS). The push becomes ``Action(PUSH, p0, rot=k)``
-   with p0 = ``dlan.map_to_image_pixel`` scaled back to the heightmap (``dlan_to_env_pixel``) and
-   rot = bin k of 12. Pick&place runs the frozen option ``pick_place_policy(key, state) ->
-   (Action, valid)`` (vmapped). **Ours:** when the option refuses (``valid`` False, e.g. the oracle
-   sees no target) the env executes the push instead and the transition is stored as a push.
-2. The env step (``BatchedEnv``'s jitted step); the STP reward is the env's ``state.reward``
-   (weights ``HRLConfig.push_reward_weight`` / ``pick_place_reward_weight`` passed to the env).
-3. ``store_and_update`` (two jitted programs, ``store`` and ``sampled_update``, the loop between
-   them in Python): the ``num_envs`` transitions go into the prioritized replay
-   (o_tm1 and o_t as uint8 RGB + float16 height at DLAN's resolution, a_high, push k/u/v in the
-   push-map frame, is_random, reward, terminal); transitions of physics-failed worlds get
-   priority 0 (never sampled). Then ``updates_per_step * num_envs`` updates (``hrl.update_step``
-   on replay samples with importance weights; new priorities written back), once the replay
-   holds ``replay.min_size`` transitions.
-4. Worlds that are done start the next unused train episodes, in world order, from
-   ``FreshWorlds`` (one batched reset draws the next ``num_envs`` episodes at once, so a step
-   where some worlds end does not reset the whole batch).
-
-The terminal flag of a transition is success, task failure or physics failure, not the
-episode's step limit (a time limit is not a terminal state; bootstrapping is gated by eta anyway).
-
-Python runs once per batched env step (host reads of done flags, then refill of done worlds),
-not only at epoch boundaries as STYLE prefers: auto-reset inside one ``lax.scan`` would run the
-reset (whose clutter settling costs about a primitive) for every world at every step under
-``vmap``, and would compile the MJX step a second time beside the one evaluation uses. Every
-piece is jitted once: one env step, one reset, one policy (epsilons are arguments; training and
-evaluation share it), one store-and-update; validation and test run the same ``num_envs`` batch.
+The epoch body (one batched env step after another until ``episodes_per_epoch`` episodes have
+ended: policy, env step, store and update, refill of done worlds) is ``hrl_loop.train_epoch``, a
+function of ``hrl_loop.LoopCarry``; this module restores, validates, checkpoints and tests around
+it. Every piece is jitted once: one env step, one reset, one policy (epsilons are arguments;
+training and evaluation share it), one store-and-update; validation and test run the same
+``num_envs`` batch.
 
 Epochs, seeds, checkpoints, resume
 ----------------------------------
@@ -78,11 +52,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from hclm_jax import overrides as overrides_lib
-from hclm_jax.algorithms import exploration, hrl
+from hclm_jax.algorithms import hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
-from hclm_jax.env.env import PICK_PLACE, PUSH
 from hclm_jax.env.task import Task
-from hclm_jax.training import checkpoints, curves, interrupts, metrics as metrics_lib, presets
+from hclm_jax.training import checkpoints, curves, hrl_loop, metrics as metrics_lib, presets
 from hclm_jax.training import seeds as seeds_lib
 
 # The pieces live in hclm_config (settings, presets, methods), hrl_runtime (the jitted pieces
@@ -94,8 +67,7 @@ from hclm_jax.training.hclm_config import (ABLATIONS, as_method, BEST_METRIC, cl
                                            HCLMConfig, HRL_METHODS, method_name, ORACLE,
                                            preset_config, RESULTS_FILE, with_hrl)
 from hclm_jax.training.hrl_runtime import (_episode_keys, _resolve_pick_place, _runtime_for,
-                                           FreshWorlds,
-                                           _UPDATE_METRICS, can_update, dlan_to_env_pixel,
+                                           FreshWorlds, can_update, dlan_to_env_pixel,
                                            dlan_view, make_buffer, PickPlacePolicy, policy_step,
                                            sampled_update, static_train_config, store,
                                            store_and_update, to_batch, transition_spec,
@@ -124,7 +96,6 @@ __all__ = [  # re-exported and own names
 # resumed run continues exactly as the unbroken run would: the ``small`` preset's replay takes
 # 2 MB, ``cpu``'s 64 MB; ``default``'s 5 GB (10k transitions at 320 x 160) is not written.
 EXACT_RESUME_MAX_BYTES = 2**30
-_EPISODE_SUMS = ("reward", "push", "pick")
 
 
 def _tree_bytes(tree) -> int:
@@ -138,7 +109,7 @@ def _resume_target(rt, num_envs: int) -> dict:
     keys, _ = _episode_keys(0, num_envs)
     return {"worlds": jax.eval_shape(rt.reset, keys), "replay": jax.eval_shape(rt.buffer.init),
             "episode_sums": {k: jax.ShapeDtypeStruct((num_envs,), np.float64)
-                             for k in _EPISODE_SUMS}}
+                             for k in hrl_loop.EPISODE_SUMS}}
 
 
 def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLike,
@@ -191,7 +162,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     exact_resume = replay_bytes <= EXACT_RESUME_MAX_BYTES
     resumed_from = None
     replay_state = state = None  # the replay and the worlds in training (None: fresh ones)
-    ep = {}  # per-world sums of the running episodes (``_EPISODE_SUMS``)
+    ep = {}  # per-world sums of the running episodes (``hrl_loop.EPISODE_SUMS``)
     if latest is not None:
         tree, _ = mgr.restore(abstract_checkpoint(config), "latest")
         train_state = jax.tree_util.tree_map(jnp.asarray, tree["train_state"])
@@ -222,8 +193,6 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     metrics_lib.rewind(run_dir, epoch)  # records a killed run wrote after its checkpoint
     writer = metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir))
     k_act, k_upd = jax.random.fold_in(run_key, 1), jax.random.fold_in(run_key, 2)
-    exp = hc.exploration
-    eps_high = jnp.float32(exploration.high_level_epsilon(exp, training=True))
     if replay_state is None:
         replay_state = rt.buffer.init()
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
@@ -233,101 +202,28 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     metrics_lib.status(f"HCLM on {task_name}: epochs {epoch + 1}..{hc.epochs} of "
                        f"{hc.episodes_per_epoch} episodes, {b} worlds, option: {option_name}; "
                        "compiling the env step, DLAN's policy and update")
+    carry = hrl_loop.LoopCarry(train_state, replay_state, state, ep, episodes_started,
+                               env_steps, updates)
+    first_epoch = epoch
+
+    def first_step():
+        log.info("first batched step done (compiles included) at %.1f s",
+                 time.perf_counter() - t_start)
+        metrics_lib.status(f"HCLM: first batched env step and update done (compiled) after "
+                           f"{time.perf_counter() - t_start:.0f} s")
+
     while epoch < hc.epochs:
         if epoch_callback is not None:  # a host copy: the device state is donated to updates
-            epoch_callback(epoch, jax.device_get(train_state))
-        t_epoch = time.perf_counter()
-        if state is None:  # fresh worlds (start, or resume)
-            state = fresh.fill(np.ones(b, bool), None, episodes_started)
-            episodes_started += b
-            ep = {k: np.zeros(b) for k in _EPISODE_SUMS}
-        finished = {k: [] for k in ("success", "length", "reward", "push", "pick")}
-        sums = {k: 0.0 for k in _UPDATE_METRICS}
-        n_upd = n_failed = n_clipped = n_random = n_fallback = n_push = steps_epoch = 0
-        while len(finished["success"]) < hc.episodes_per_epoch:
-            interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
-            frac = len(finished["success"]) / hc.episodes_per_epoch
-            eps_push = exploration.push_epsilon(jnp.float32(epoch + frac), exp, training=True)
-            beta = hc.replay.beta_start + (hc.replay.beta_end - hc.replay.beta_start) * min(
-                (epoch + frac) / hc.epochs, 1.0)
-            action, rec = rt.policy(train_state.variables, jax.random.fold_in(k_act, env_steps),
-                                    state, eps_high, eps_push)
-            new, info = rt.step(state, action)
-            failed = info["physics_failed"]
-            terminal = new.success | info["task_failed"] | failed
-            rgb_t, height_t = rt.view(new.obs.rgb, new.obs.height)
-            items = {"rgb_tm1": rec["rgb"], "height_tm1": rec["height"], "rgb_t": rgb_t,
-                     "height_t": height_t, "a_high": rec["a_high"], "push_k": rec["push_k"],
-                     "push_u": rec["push_u"], "push_v": rec["push_v"],
-                     "is_random_push": rec["is_random_push"],
-                     "r_t": jnp.where(failed, 0.0, new.reward).astype(jnp.float32),
-                     "done_t": terminal}
-            train_state, replay_state, s, n = rt.store_and_update(
-                train_state, replay_state, jax.random.fold_in(k_upd, env_steps), items, failed,
-                jnp.int32(epoch), jnp.float32(beta))
-            n = int(n)
-            if env_steps == 0 or (resumed_from is not None and steps_epoch == 0):
-                log.info("first batched step done (compiles included) at %.1f s",
-                         time.perf_counter() - t_start)
-                metrics_lib.status(f"HCLM: first batched env step and update done (compiled) "
-                                   f"after {time.perf_counter() - t_start:.0f} s")
-            if n:
-                for k, v in jax.device_get(s).items():
-                    sums[k] += float(v)
-            n_upd += n
-            env_steps += 1
-            steps_epoch += 1
-            # host bookkeeping
-            prim = np.asarray(action.primitive)
-            failed_np = np.asarray(failed)
-            done = np.asarray(new.done)
-            ep["reward"] += np.nan_to_num(np.asarray(new.reward)) * ~failed_np
-            ep["push"] += prim == PUSH
-            ep["pick"] += prim == PICK_PLACE
-            n_failed += int(failed_np.sum())
-            n_clipped += int(np.asarray(info["action_clipped"]).sum())
-            n_push += int((prim == PUSH).sum())
-            n_random += int((np.asarray(rec["is_random_push"]) & (prim == PUSH)).sum())
-            n_fallback += int(np.asarray(rec["fallback"]).sum())
-            if done.any():
-                succ, length = np.asarray(new.success), np.asarray(new.steps)
-                for i in np.nonzero(done)[0]:
-                    finished["success"].append(bool(succ[i]) and not failed_np[i])
-                    finished["length"].append(int(length[i]))
-                    for k in _EPISODE_SUMS:
-                        finished[k].append(float(ep[k][i]))
-                        ep[k][i] = 0.0
-                bar.update(int(done.sum()))
-                # Worlds that are done take the next unused seeds, in world order.
-                state = fresh.fill(done, new, episodes_started)
-                episodes_started += int(done.sum())
-            else:
-                state = new
-        train_wall = time.perf_counter() - t_epoch
-        record = {"epoch": epoch + 1, "train/episodes": len(finished["success"]),
-                  "train/success_rate": float(np.mean(finished["success"])),
-                  "train/mean_episode_length": float(np.mean(finished["length"])),
-                  "train/mean_reward": float(np.sum(finished["reward"]) / max(np.sum(finished["length"]), 1)),
-                  "train/push_count": float(np.mean(finished["push"])),
-                  "train/pick_place_count": float(np.mean(finished["pick"])),
-                  "train/random_push_fraction": n_random / max(n_push, 1),
-                  "train/fallback_pushes": n_fallback, "train/physics_failures": n_failed,
-                  "train/actions_clipped": n_clipped, "train/env_steps": steps_epoch * b,
-                  "train/env_steps_per_s": steps_epoch * b / max(train_wall, 1e-9),
-                  "train/updates": n_upd, "train/updates_total": updates + n_upd,
-                  "train/replay_size": int(replay_state.size),
-                  "train/epsilon_push": float(eps_push), "train/beta": beta,
-                  "train/wall_s": train_wall}
-        record.update({k: (v / n_upd if n_upd else None) for k, v in sums.items()})
-        updates += n_upd
+            epoch_callback(epoch, jax.device_get(carry.train_state))
+        carry, train_record = hrl_loop.train_epoch(
+            rt, config, carry, epoch, k_act, k_upd, fresh, bar,
+            on_first_step=first_step if epoch == first_epoch else None)
+        train_state = carry.train_state
+        record = {"epoch": epoch + 1, **train_record}
         epoch += 1
-        log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch, train_wall,
-                 steps_epoch * b, n_upd)
-        metrics_lib.status(
-            f"HCLM epoch {epoch}/{hc.epochs} trained in {train_wall:.0f} s: train success "
-            f"{record['train/success_rate']:.2f}, length {record['train/mean_episode_length']:.2f}, "
-            f"pushes {record['train/push_count']:.2f}, {n_upd} updates; validating on "
-            f"{len(val_seeds)} episodes")
+        log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch,
+                 record["train/wall_s"], record["train/env_steps"], record["train/updates"])
+        metrics_lib.status(hrl_loop.status_line(epoch, hc.epochs, record, len(val_seeds)))
         ev = evaluate(rt, train_state.variables, val_seeds, jax.random.fold_in(run_key, 3))
         log.info("epoch %d validated: success %.2f in %.1f s", epoch, ev["success_rate"],
                  ev["wall_s"])
@@ -339,11 +235,12 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         # The record before the checkpoint: a run killed between the two redoes this epoch
         # when resumed, and ``metrics_lib.rewind`` drops the record first.
         writer.write(epoch, record)
-        carry = {"worlds": state, "replay": replay_state, "episode_sums": ep}
-        mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, episodes_started, env_steps,
-                                   updates),
+        resume_item = {"worlds": carry.worlds, "replay": carry.replay,
+                       "episode_sums": carry.episode_sums}
+        mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, carry.episodes_started,
+                                   carry.env_steps, carry.updates),
                  {k: v for k, v in record.items() if k.startswith("eval/")},
-                 resume=carry if exact_resume else None)
+                 resume=resume_item if exact_resume else None)
         curves.write_learning_curve(run_dir, f"{method_name(config, option_name)} on {task_name} "
                                              f"({config.preset} preset)")
         bar.set_postfix(val_success=f"{ev['success_rate']:.2f}")
@@ -375,12 +272,12 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         "test_seeds": [int(s) for s in tst_seeds], "test_success": test["success"],
         "test_length": test["length"],
         "validation_seeds": [int(s) for s in val_seeds],
-        "train_seeds": {"first": 0, "count": int(episodes_started),
+        "train_seeds": {"first": 0, "count": int(carry.episodes_started),
                         "rule": "seeds.train_seeds(count): even seeds 0, 2, ..."},
         "best_epoch": int(best), "best_validation_success_rate":
             meta.get("metrics", {}).get(BEST_METRIC),
         "epochs": int(epoch), "stopped_by_time_budget": stopped_by_time_budget,
-        "env_steps": int(env_steps) * b, "updates": int(updates),
+        "env_steps": int(carry.env_steps) * b, "updates": int(carry.updates),
         "resumed_from_epoch": resumed_from,
         "clip_weights_used": bool(ts_cfg.use_clip),
         "clip_weights": ts_cfg.clip_weights if ts_cfg.use_clip else None,
