@@ -76,10 +76,13 @@ def _load_json(path: Path):
 
 
 def _option_kind(d: dict) -> str:
-    """``oracle`` / ``bc`` / ``-`` (BC runs, which are the option) of a results dict."""
+    """``oracle`` / ``bc`` / ``rl`` (RoManNet: pick and place learned by RL) / ``-`` (BC runs,
+    which are the option) of a results dict."""
     opt = d.get("pick_place_option_kind") or d.get("pick_place_option")
     if not opt:
         return "-"
+    if opt == "rl":
+        return "rl"
     return "oracle" if str(opt).startswith("oracle") else "bc"
 
 

@@ -7,6 +7,8 @@
     python -m experiments.train --task cluttered-block-insertion [--method hclm|romannet-demo]
         [--ablation no-hierarchy|no-tsus|no-seq|alternating] [--options bc|oracle]
         [--option-checkpoint DIR] [--epochs N] [--preset small|cpu|default] ...
+    python -m experiments.train --task cluttered-block-insertion --method romannet
+        [--epochs N] [--preset small|cpu|default] ...   (RoManNet: push, pick and place by RL)
     ... [--set KEY=VALUE ...] [--list-settings]   (any field of the run's typed config)
 
 (issues 4 and 5; DESIGN sections 8 and 9). On a cluttered task the pipeline collects demos and
@@ -41,6 +43,7 @@ from experiments.cli_types import non_negative_int, positive_float, positive_int
 
 BC_METHODS = ("transporter", "two-stream")
 HRL_METHODS = ("hclm", "romannet-demo")  # = hrl_train.HRL_METHODS (not imported: JAX starts late)
+RL_METHODS = ("romannet",)  # every primitive by RL, no BC option (romannet_train)
 
 
 
@@ -67,7 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--rollout-batch-size", type=positive_int, default=None, help="episodes run at once")
     p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
     p.add_argument("--learning-rate", type=positive_float, default=None,
-                   help="Adam step size of BC (bc.learning_rate) or of DLAN (hrl.learning_rate); "
+                   help="Adam step size of BC (bc.learning_rate) or of DLAN (hrl.learning_rate), "
+                        "SGD step size of RoManNet (algo.learning_rate); "
                         "default: the preset's")
     p.add_argument("--run-dir", default=None, help="run directory (default runs/TASK-METHOD)")
     p.add_argument("--data-dir", default="data/demos", help="where demo datasets live")
@@ -76,7 +80,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="hclm's pick&place option: bc = two-stream Transporter trained by BC on the "
                         "clean task (trained first if missing; default), oracle = the task's scripted "
                         "oracle (an ablation, and a quick CPU run)")
-    p.add_argument("--epochs", type=positive_int, default=None, help="hclm epochs (default: preset's)")
+    p.add_argument("--epochs", type=positive_int, default=None, help="hclm or romannet epochs (default: preset's)")
     p.add_argument("--option-checkpoint", default=None, metavar="DIR",
                    help="hclm: use this BC run of the clean task as the pick&place option instead "
                         "of runs/<clean task>-two-stream (e.g. a --method transporter run: the "
@@ -118,7 +122,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.option_checkpoint is not None and (args.method not in HRL_METHODS
                                                or args.options == "oracle"):
         p.error("--option-checkpoint applies to --method hclm with --options bc only")
-    if args.method in HRL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
+    if args.method in RL_METHODS and (args.options == "oracle" or args.demos is not None
+                                      or args.steps is not None):
+        p.error(f"--method {args.method} trains every primitive by RL: no --options oracle, "
+                "--demos or --steps")
+    if args.method in HRL_METHODS + RL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     _check_settings(p, args)
     return args
@@ -128,7 +136,12 @@ def _check_settings(p: argparse.ArgumentParser, args) -> None:
     """Apply ``--set`` to the run's config once before any work, so that an unknown key or a bad
     value is one clear line (exit 2) and leaves no run directory behind."""
     try:
-        cfg = _bc_config(args) if args.method in BC_METHODS else _hrl_config(args, "checkpoint")
+        if args.method in BC_METHODS:
+            cfg = _bc_config(args)
+        elif args.method in RL_METHODS:
+            cfg = _romannet_config(args)
+        else:
+            cfg = _hrl_config(args, "checkpoint")
     except hclm_overrides.OverrideError as e:
         p.error(f"--set: {e}")
     if args.list_settings:
@@ -177,6 +190,20 @@ def _hrl_config(args, pick_place_checkpoint):
                              learning_rate=args.learning_rate,
                              **hrl_train.ABLATIONS.get(args.ablation, {}))
     return hclm_overrides.apply(hrl_train.as_method(cfg, args.method), args.settings)
+
+
+def _romannet_config(args):
+    """The ``RoManNetRunConfig`` of a ``--method romannet`` run: preset, flags, then ``--set``."""
+    from hclm_jax.training import romannet_train
+
+    cfg = romannet_train.preset_config(args.preset, progress=not args.no_progress, seed=args.seed,
+                                       time_budget_s=_budget_s(args), epochs=args.epochs,
+                                       test_episodes=args.test_episodes,
+                                       validation_episodes=args.eval_episodes)
+    if args.learning_rate is not None:
+        cfg = dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo,
+                                                                learning_rate=args.learning_rate))
+    return hclm_overrides.apply(cfg, args.settings)
 
 
 def _run_dir(args):
@@ -237,8 +264,24 @@ def run_hrl(args) -> int:
     return 0
 
 
+def run_rl(args) -> int:
+    from hclm_jax.training import romannet_train
+
+    run_dir = _run_dir(args)
+    results = romannet_train.run_romannet(args.task, _romannet_config(args), run_dir,
+                                          resume=args.resume)
+    print(json.dumps({k: results.get(k) for k in ("task", "method", "test_success_rate",
+                                                  "test_mean_episode_length", "test_episodes",
+                                                  "best_epoch", "epochs", "stopped_by_time_budget",
+                                                  "device", "wall_time_s")}, indent=1))
+    print(f"wrote {run_dir / 'results.json'}")
+    print(results["summary"])
+    return 0
+
+
 # --method -> runner.
-RUNNERS = {"transporter": run_bc, "two-stream": run_bc, "hclm": run_hrl, "romannet-demo": run_hrl}
+RUNNERS = {"transporter": run_bc, "two-stream": run_bc, "hclm": run_hrl, "romannet-demo": run_hrl,
+           "romannet": run_rl}
 
 
 def stopped_message(args, argv, signal_name: str) -> str:

@@ -311,9 +311,7 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     """
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
-    results_path = run_dir / "results.json"
-    if results_path.exists() and not resume:
-        raise FileExistsError(f"{results_path} exists; choose another run directory or --resume")
+    results_path = checkpoints.results_path(run_dir, resume)
     dataset = load_or_collect_demos(config, Path(dataset_path), demo_batch_size, progress)
     data = transitions_from_dataset(dataset, config.n_demos)
     run_dir.mkdir(parents=True, exist_ok=True)  # after the data: a bad dataset leaves no run dir

@@ -135,6 +135,33 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def run_tree(train_state, epoch, key, episodes_started, env_steps, updates) -> dict:
+    """The replay-free state of a training run that its checkpoints hold (HCLM, RoManNet):
+    the train state, the run key (uint32 [2]) and int32 scalar counters."""
+    i32 = lambda v: jax.numpy.asarray(v, jax.numpy.int32)  # noqa: E731
+    return {"train_state": train_state, "epoch": i32(epoch),
+            "rng": jax.numpy.asarray(key, jax.numpy.uint32),
+            "episodes_started": i32(episodes_started), "env_steps": i32(env_steps),
+            "updates": i32(updates)}
+
+
+def unpack_run_tree(tree: dict) -> tuple[Any, int, jax.Array, int, int, int]:
+    """``run_tree``'s inverse on a restored tree: (train state as device arrays, epoch, run key,
+    episodes started, env steps, updates)."""
+    train_state = jax.tree_util.tree_map(jax.numpy.asarray, tree["train_state"])
+    return (train_state, int(tree["epoch"]), jax.numpy.asarray(tree["rng"], jax.numpy.uint32),
+            int(tree["episodes_started"]), int(tree["env_steps"]), int(tree["updates"]))
+
+
+def results_path(run_dir: str | os.PathLike, resume: bool, name: str = "results.json") -> Path:
+    """``run_dir / name``, the results file a training run writes last; raises FileExistsError
+    if it exists and ``resume`` is False, so a finished run is never overwritten."""
+    path = Path(run_dir) / name
+    if path.exists() and not resume:
+        raise FileExistsError(f"{path} exists; choose another run directory or resume (--resume)")
+    return path
+
+
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())

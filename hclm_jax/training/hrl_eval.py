@@ -122,13 +122,7 @@ def abstract_checkpoint(config: HCLMConfig) -> dict:
     return jax.eval_shape(build, jax.random.PRNGKey(0))
 
 
-def _ckpt_tree(train_state, epoch, key, episodes_started, env_steps, updates) -> dict:
-    """Replay-free state of a run (what a checkpoint holds); counters are int32 scalars."""
-    return {"train_state": train_state, "epoch": jnp.asarray(epoch, jnp.int32),
-            "rng": jnp.asarray(key, jnp.uint32),
-            "episodes_started": jnp.asarray(episodes_started, jnp.int32),
-            "env_steps": jnp.asarray(env_steps, jnp.int32),
-            "updates": jnp.asarray(updates, jnp.int32)}
+_ckpt_tree = checkpoints.run_tree  # what an HCLM checkpoint holds besides the replay
 
 
 def load_train_state(run_dir, step: int | str = "best") -> tuple[HRLTrainState, HCLMConfig, dict]:

@@ -144,9 +144,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     task_obj = task_name if isinstance(task_name, Task) else None
     task_name = task_obj.name if task_obj is not None else task_name
     run_dir = Path(run_dir)
-    results_path = run_dir / RESULTS_FILE
-    if results_path.exists() and not resume:
-        raise FileExistsError(f"{results_path} exists; choose another run directory or resume")
+    results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     policy_obj, option_name = _resolve_pick_place(task_name, config, pick_place_policy)
     hc = config.hrl
     ckpt_cfg = {"task": task_name, **config.checkpoint_config()}
@@ -165,10 +163,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     ep = {}  # per-world sums of the running episodes (``hrl_loop.EPISODE_SUMS``)
     if latest is not None:
         tree, _ = mgr.restore(abstract_checkpoint(config), "latest")
-        train_state = jax.tree_util.tree_map(jnp.asarray, tree["train_state"])
-        epoch, run_key = int(tree["epoch"]), jnp.asarray(tree["rng"], jnp.uint32)
-        episodes_started, env_steps = int(tree["episodes_started"]), int(tree["env_steps"])
-        updates = int(tree["updates"])
+        (train_state, epoch, run_key, episodes_started, env_steps,
+         updates) = checkpoints.unpack_run_tree(tree)
         resumed_from = epoch
         if epoch < hc.epochs and mgr.has_resume("latest"):
             carried = mgr.restore_resume(_resume_target(rt, b), "latest")

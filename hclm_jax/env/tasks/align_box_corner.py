@@ -98,13 +98,10 @@ class AlignBoxCorner(Task):
     def __init__(self, config: AlignBoxCornerConfig, cluttered: bool):
         self.config, self.cluttered = config, bool(cluttered)
         base = (("box", 1), ("corner", 1))
-        self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = config.pool(base, cluttered)
+        (self.name, self.pool, self.clutter, self.max_steps,
+         self.reset_settle_steps) = config.version(NAME, base, cluttered)
         self.box, self.marker = 0, 1
         self.targets = np.array([self.box], np.int32)
-        self.clutter = config.clutter_objects(base, cluttered)
-        self.max_steps = config.episode_steps(cluttered)
-        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = {"box": tuple(0.5 * h for h in config.size_high)}
 
     def resize(self, scene, fields, size):

@@ -9,6 +9,7 @@ its object pool, the clutter cubes' indices, the episode length and the reset's 
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,3 +56,23 @@ class TaskConfig:
     def reset_settle_steps(self, cluttered: bool) -> int:
         """Control steps of settling after reset: the clutter's ``settle_steps``, 0 if clean."""
         return self.clutter.settle_steps if cluttered else 0
+
+    def version(self, name: str, base_pool, cluttered: bool) -> "TaskVersion":
+        """What a ``Task`` of ``name`` derives from this config for its clean or cluttered
+        version (its constructor assigns the fields to itself)."""
+        return TaskVersion(name=("cluttered-" if cluttered else "") + name,
+                           pool=self.pool(base_pool, cluttered),
+                           clutter=self.clutter_objects(base_pool, cluttered),
+                           max_steps=self.episode_steps(cluttered),
+                           reset_settle_steps=self.reset_settle_steps(cluttered))
+
+
+class TaskVersion(NamedTuple):
+    """A task version's registry name, object pool, clutter indices, episode length and reset
+    settling (``TaskConfig.version``)."""
+
+    name: str
+    pool: tuple[tuple[str, int], ...]
+    clutter: np.ndarray
+    max_steps: int
+    reset_settle_steps: int

@@ -74,13 +74,10 @@ class BlockInsertion(Task):
     def __init__(self, config: BlockInsertionConfig, cluttered: bool):
         self.config, self.cluttered = config, bool(cluttered)
         base = (("l_block", 1), ("l_fixture", 1))
-        self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = config.pool(base, cluttered)
+        (self.name, self.pool, self.clutter, self.max_steps,
+         self.reset_settle_steps) = config.version(NAME, base, cluttered)
         self.block, self.fixture = 0, 1
         self.targets = np.array([self.block], np.int32)
-        self.clutter = config.clutter_objects(base, cluttered)
-        self.max_steps = config.episode_steps(cluttered)
-        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
 
     def init(self, key, scene, fields):

@@ -185,14 +185,11 @@ class PackingBoxes(Task):
         self.config, self.cluttered = config, bool(cluttered)
         k = config.max_boxes
         base = (("container", 1), ("box", k))
-        self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = config.pool(base, cluttered)
+        (self.name, self.pool, self.clutter, self.max_steps,
+         self.reset_settle_steps) = config.version(NAME, base, cluttered)
         self.container = 0
         self.boxes = np.arange(1, 1 + k, dtype=np.int32)
         self.targets = self.boxes
-        self.clutter = config.clutter_objects(base, cluttered)
-        self.max_steps = config.episode_steps(cluttered)
-        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         h = config.zone_height / 2
         side = config.zone_max / 2 - config.inset
         self.max_half_extent = {"box": (side, side, h), "container": (config.zone_max / 2,) * 2 + (h,)}

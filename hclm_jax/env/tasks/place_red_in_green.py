@@ -94,15 +94,12 @@ class PlaceRedInGreen(Task):
         self.config, self.cluttered = config, bool(cluttered)
         nb, ndb, ndk = config.max_bowls, config.distractor_bowls, config.distractor_blocks
         base = (("bowl", nb + ndb), ("block", nb + ndk))
-        self.name = ("cluttered-" if cluttered else "") + NAME
-        self.pool = config.pool(base, cluttered)
+        (self.name, self.pool, self.clutter, self.max_steps,
+         self.reset_settle_steps) = config.version(NAME, base, cluttered)
         bowls, blocks = C.pool_ranges(base)
         self.green, self.dist_bowls = bowls[:nb], bowls[nb:]
         self.red, self.dist_blocks = blocks[:nb], blocks[nb:]
         self.targets = self.red
-        self.clutter = config.clutter_objects(base, cluttered)
-        self.max_steps = config.episode_steps(cluttered)
-        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
 
     def init(self, key, scene, fields):

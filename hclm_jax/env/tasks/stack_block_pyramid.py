@@ -219,14 +219,11 @@ class SlotStackTask(Task):
         self.config, self.cluttered, self.geom = config, bool(cluttered), geom
         n = geom.n_blocks
         base = ((geom.base_template, 1), ("block", n))
-        self.name = ("cluttered-" if cluttered else "") + name
-        self.pool = config.pool(base, cluttered)
+        (self.name, self.pool, self.clutter, self.max_steps,
+         self.reset_settle_steps) = config.version(name, base, cluttered)
         self.base_obj = 0
         self.blocks = np.arange(1, 1 + n, dtype=np.int32)
         self.targets = self.blocks
-        self.clutter = config.clutter_objects(base, cluttered)
-        self.max_steps = config.episode_steps(cluttered)
-        self.reset_settle_steps = config.reset_settle_steps(cluttered)
         self.max_half_extent = None
         self.colors = np.asarray(colors_rgb, np.float32)  # [n or more, 3]
         self.random_colors = random_colors
