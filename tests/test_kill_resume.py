@@ -86,8 +86,19 @@ mgr = checkpoints.CheckpointManager(root, {"a": 1}, keep_latest=1)
 mgr.save(1, {"w": jnp.arange(3.0)}, {"eval/success_rate": 0.0})
 die = lambda *args, **kwargs: os.kill(os.getpid(), signal.SIGKILL)
 if point == "orbax":  # orbax has started writing step 2 (in the background), not finished
+    import pathlib, time
     save = mgr._checkpointer.save
-    mgr._checkpointer.save = lambda *args, **kwargs: (save(*args, **kwargs), die())
+
+    def started_then_die(*args, **kwargs):
+        save(*args, **kwargs)
+        # orbax creates the step's directory in its background thread: wait for it (on a loaded
+        # machine the kill could otherwise come first and leave no remnant to test)
+        step_dir, t0 = pathlib.Path(root) / "step_00000002", time.monotonic()
+        while not step_dir.exists() and time.monotonic() - t0 < 60:
+            time.sleep(0.01)
+        die()
+
+    mgr._checkpointer.save = started_then_die
 elif point == "meta":  # orbax has finished, the commit marker is not written
     write_json = checkpoints.write_json
     checkpoints.write_json = lambda p, o: die() if p.name == "meta.json" else write_json(p, o)
