@@ -47,8 +47,9 @@ from hclm_jax.env.task import Task
 from hclm_jax.networks.grconvnet import GRConvNetConfig
 from hclm_jax.training import checkpoints, interrupts, metrics as metrics_lib, presets, rollout
 from hclm_jax.training import seeds as seeds_lib
-from hclm_jax.training.hrl_runtime import (FreshWorlds, can_update, dlan_to_env_pixel, dlan_view,
-                                           store)
+from hclm_jax.training.hrl_eval import _eval_metrics
+from hclm_jax.training.hrl_runtime import (FreshWorlds, _strip, can_update, dlan_to_env_pixel,
+                                           dlan_view, store)
 from hclm_jax.training.presets import PRESETS
 
 Array = jax.Array
@@ -221,10 +222,6 @@ def sampled_update(config: rm.RoManNetConfig, buffer, train_state: ru.TrainState
     return train_state, buffer.update_priorities(replay_state, sample.indices, priorities), m
 
 
-def _strip(state: EnvState) -> EnvState:
-    return state.replace(info={})
-
-
 class Runtime:
     """The env and the jitted pieces of a run (built once per ``run_romannet``)."""
 
@@ -302,10 +299,6 @@ def evaluate(rt: Runtime, variables: dict, seeds, key: Array) -> dict:
             "episodes": int(len(success)), "success": [bool(x) for x in success],
             "length": [int(x) for x in length], "env_steps_per_s": env_steps / max(wall, 1e-9),
             "wall_s": wall}
-
-
-def _scalars(prefix: str, ev: dict) -> dict:
-    return {f"{prefix}/{k}": v for k, v in ev.items() if not isinstance(v, list)}
 
 
 def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str | os.PathLike,
@@ -431,7 +424,7 @@ def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str 
                            f"{record['train/success_rate']:.2f}, {n_upd} updates, LAE epsilon "
                            f"{record['train/epsilon_lae']:.3f}; validation success "
                            f"{ev['success_rate']:.2f}")
-        record.update(_scalars("eval", ev))
+        record.update(_eval_metrics("eval", ev))
         writer.write(epoch, record)
         mgr.save(epoch, checkpoints.run_tree(train_state, epoch, run_key, episodes_started, env_steps,
                                    updates), {k: v for k, v in record.items()
@@ -443,7 +436,7 @@ def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str 
     tree, meta = mgr.restore(abstract_checkpoint(config), "best")
     best_params = jax.tree_util.tree_map(jnp.asarray, tree["train_state"].params)
     test = evaluate(rt, best_params, tst_seeds, jax.random.fold_in(run_key, 4))
-    writer.write(epoch, _scalars("test", test))
+    writer.write(epoch, _eval_metrics("test", test))
     n = test["episodes"]
     results = {
         "task": task_name, "method": METHOD, "preset": config.preset,
