@@ -5,11 +5,14 @@
 Reads every ``results.json`` of ``python -m experiments.train`` and every JSON written by
 ``python -m experiments.evaluate`` under the ``--runs`` directories (default ``runs``), and the
 JSON lines of ``python -m experiments.bench --out`` given with ``--bench``, and prints (or writes
-to ``--out``) four tables:
+to ``--out``) these tables:
 
 - HCLM and baselines on the cluttered tasks (paper Table II: success %, mean episode length);
   ours: ``hclm`` runs, and Pick&Place-only = a clean task's BC option evaluated on its
   cluttered task;
+- the ablations (paper Table IV);
+- generalization to 6..16 grey cubes (paper Table III): evaluations with
+  ``experiments.evaluate --n-additional K`` of policies trained with 6;
 - pick&place options by BC on the clean tasks (Transporter paper, 100 demos);
 - oracle success per task (Ravens' oracles);
 - simulator throughput (``--what env`` rows);
@@ -57,6 +60,13 @@ PAPER_TABLE_IV = {"hclm-original-transporter": (71, 12.87), "hclm-no-hierarchy":
 ABLATION_NAMES = {"hclm-original-transporter": "HCLM with original Transporter",
                   "hclm-no-hierarchy": "HCLM w/o hierarchical policy",
                   "hclm-no-tsus": "HCLM w/o TSUS", "hclm-no-seq": "HCLM w/o SEQ", "hclm": "HCLM"}
+# Paper Table III (cluttered-stack-block-pyramid, trained with 6 grey cubes): success % with
+# 6, 8, 10, 12, 14 and 16 grey cubes.
+ADDITIONAL_BLOCKS = (6, 8, 10, 12, 14, 16)
+TRAINED_ADDITIONAL = 6  # ClutterConfig's default: every cluttered run trains with 6
+PAPER_TABLE_III = {"pp-only": (19, 23, 21, 13, 22, 20), "pp-random-push": (21, 14, 17, 14, 18, 24),
+                   "romannet": (0, 0, 0, 0, 0, 0), "romannet-demo": (24, 33, 31, 30, 22, 34),
+                   "hclm": (87, 83, 81, 76, 76, 70)}
 # Transporter Networks (Zeng et al. 2020), 100 demos: test success % (as issue 4 quotes them).
 TRANSPORTER_100_DEMOS = {"block-insertion": 100, "place-red-in-green": 100}
 # Ravens' scripted oracles (what issue 3 asks ours to match): success %.
@@ -95,10 +105,23 @@ def _labels(d: dict) -> dict:
             "option_kind": _option_kind(d), "clip": d.get("clip_weights_used")}
 
 
+def _n_additional(d: dict):
+    """Grey cubes of the scene a result was measured in: the evaluate JSON's ``n_additional``,
+    else the run's ``task.clutter.n_additional`` setting, else the default 6 (cluttered tasks;
+    None for clean ones)."""
+    if not str(d.get("task", "")).startswith(CLUTTERED):
+        return None
+    if d.get("n_additional") is not None:
+        return int(d["n_additional"])
+    clutter = (((d.get("config") or {}).get("task") or {}).get("clutter") or {})
+    return int(clutter.get("n_additional", TRAINED_ADDITIONAL))
+
+
 def collect_runs(roots) -> list[dict]:
     """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
-    "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip"}
-    of every results/evaluate JSON found."""
+    "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip",
+    "n_additional"} of every results/evaluate JSON found (evaluations of BC options and of
+    HCLM runs, ``experiments.evaluate``)."""
     out = []
     for root in roots:
         for path in sorted(Path(root).rglob("*.json")):
@@ -113,7 +136,7 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "option": d.get("pick_place_option"),
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
-                            **_labels(d)})
+                            "n_additional": _n_additional(d), **_labels(d)})
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
@@ -121,9 +144,11 @@ def collect_runs(roots) -> list[dict]:
                             "pp-object-push": "pp-object-push"}.get(d.get("policy"), "pp-only")
                     method = base if method == "two-stream" else f"{base} ({method})"
                 out.append({"kind": "evaluate", "method": method, "task": d["task"],
-                            "success": d["success_rate"], "length": d.get("mean_length"),
+                            "success": d["success_rate"],
+                            "length": d.get("mean_length", d.get("mean_episode_length")),
                             "episodes": d.get("episodes"), "device": d.get("device"),
-                            "wall_s": d.get("wall_time_s"), "path": str(path), **_labels(d)})
+                            "wall_s": d.get("wall_time_s"), "path": str(path),
+                            "n_additional": _n_additional(d), **_labels(d)})
     return out
 
 
@@ -189,6 +214,51 @@ def table_ablations(runs) -> list[str]:
             lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | {_pct(r['success'])} / "
                          f"{_num(r['length'])} | {r['task']}, {r['episodes']}, {r['device']}, "
                          f"`{r['path']}` |")
+    return lines
+
+
+def _generalization_rows(runs) -> dict:
+    """{(task, method, preset, option kind, CLIP): {n_additional: record}} of the method and
+    label groups measured at more than the trained 6 grey cubes; per cube count the record with
+    the most episodes (ties: the last path)."""
+    groups: dict = {}
+    for r in sorted(runs, key=lambda r: r["path"]):
+        if r.get("n_additional") is None:
+            continue
+        key = (r["task"], str(r["method"]), r["preset"], r["option_kind"], _clip(r))
+        cell = groups.setdefault(key, {})
+        old = cell.get(r["n_additional"])
+        if old is None or (r["episodes"] or 0) >= (old["episodes"] or 0):
+            cell[r["n_additional"]] = r
+    return {k: v for k, v in groups.items() if any(n != TRAINED_ADDITIONAL for n in v)}
+
+
+def table_generalization(runs, paper_scale: bool) -> list[str]:
+    """Paper Table III (more grey cubes than the 6 of training) with our paper-scale rows, or
+    (``paper_scale`` False) our rows below paper scale in a table of their own."""
+    head = "| " + " | ".join(str(n) for n in ADDITIONAL_BLOCKS) + " |"
+    sep = " --- |" * len(ADDITIONAL_BLOCKS)
+    groups = _generalization_rows(runs)
+    if paper_scale:
+        lines = ["## Generalization to more grey cubes (paper Table III)", "",
+                 "Success % with 6..16 grey cubes, every policy trained with 6; paper = "
+                 "cluttered-stack-block-pyramid in PyBullet; ours: task in the first column.", "",
+                 "| task | method | source " + head, "| --- | --- | ---" + " |" + sep]
+        for method, name in METHOD_NAMES.items():
+            if method in PAPER_TABLE_III:
+                cells = " | ".join(str(x) for x in PAPER_TABLE_III[method])
+                lines.append(f"| cluttered-stack-block-pyramid | {name} | paper | {cells} |")
+    else:
+        lines = ["## Generalization to more grey cubes below paper scale", "",
+                 "Success % with 6..16 grey cubes, every policy trained with 6 (same test seeds "
+                 "per column); not comparable with the paper's Table III.", "",
+                 "| task | method | preset, option, CLIP " + head, "| --- | --- | ---" + " |" + sep]
+    for (task, method, preset, option, clip), cell in sorted(groups.items()):
+        cells = " | ".join(_pct(cell[n]["success"]) if n in cell else "-"
+                           for n in ADDITIONAL_BLOCKS)
+        name = METHOD_NAMES.get(method, method)
+        src = "ours" if paper_scale else f"{preset}, option {option}, CLIP {clip}"
+        lines.append(f"| {task} | {name} | {src} | {cells} |")
     return lines
 
 
@@ -261,9 +331,13 @@ def render(runs, bench) -> str:
     paper = [r for r in runs if r.get("scale") == "paper"]
     parts.append(table_cluttered(paper))
     parts.append(table_ablations(paper))
+    parts.append(table_generalization(paper, paper_scale=True))
     parts.append(table_bc(paper))
     if len(paper) < len(runs):
         parts.append(table_small_scale(runs))
+        small = [r for r in runs if r.get("scale") != "paper"]
+        if _generalization_rows(small):
+            parts.append(table_generalization(small, paper_scale=False))
     if any(r.get("what") == "oracle" for r in bench):
         parts.append(table_oracle(bench))
     if any(r.get("what") == "env" for r in bench):

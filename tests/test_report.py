@@ -88,3 +88,41 @@ def test_report_errors(tmp_path, capsys):
     bad.write_text("not json\n")
     with pytest.raises(SystemExit, match="not a JSON-lines file"):
         report.main(["--bench", str(bad)])
+
+
+def test_report_generalization_table_places_cpu_rows_apart(tmp_path):
+    """Paper Table III: evaluations at 6..16 grey cubes of a policy trained with 6; CPU-scale
+    rows only in their own table; a count never measured is a dash."""
+    runs = tmp_path / "runs"
+    labels = {"preset": "cpu", "scale": "cpu", "pick_place_option_kind": "bc",
+              "clip_weights_used": False}
+    _write(runs / "hclm" / "results.json",  # the training run's own test: 6 cubes
+           {"task": "cluttered-place-red-in-green", "method": "hclm", "test_success_rate": 0.62,
+            "test_mean_episode_length": 6.38, "test_episodes": 100, "device": "cpu",
+            "pick_place_option": "bc two-stream x (step 500)", **labels})
+    for n, rate in ((8, 0.55), (16, 0.31)):  # hrl_eval.evaluate_run's JSON
+        _write(runs / "hclm" / f"evaluate-clutter{n}.json",
+               {"task": "cluttered-place-red-in-green", "trained_on": "cluttered-place-red-in-green",
+                "method": "hclm", "n_additional": n, "epoch": 3, "success_rate": rate,
+                "mean_episode_length": 7.0, "episodes": 100, "device": "cpu", **labels})
+    _write(runs / "option" / "evaluate-clutter10.json",  # Pick&Place-only at 10 cubes
+           {"task": "cluttered-place-red-in-green", "trained_on": "place-red-in-green",
+            "method": "two-stream", "policy": "option", "n_additional": 10, "success_rate": 0.2,
+            "mean_length": 8.5, "episodes": 100, "device": "cpu", **labels})
+    _write(runs / "paper-hclm" / "results.json",  # paper scale, 6 cubes only: no Table III row
+           {"task": "cluttered-stack-block-pyramid", "method": "hclm", "test_success_rate": 0.5,
+            "test_mean_episode_length": 12.0, "test_episodes": 100, "device": "gpu",
+            "preset": "default", "scale": "paper"})
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
+    text = out.read_text()
+    paper_part, small_part = text.split("## Runs below paper scale")
+    gen_paper = paper_part.split("(paper Table III)")[1].split("## ")[0]
+    assert ("| cluttered-stack-block-pyramid | HCLM | paper | 87 | 83 | 81 | 76 | 76 | 70 |"
+            in gen_paper)
+    assert "| ours |" not in gen_paper and "62" not in gen_paper
+    gen_cpu = small_part.split("## Generalization to more grey cubes below paper scale")[1]
+    rows = [l for l in gen_cpu.splitlines() if l.startswith("| cluttered-place-red-in-green")]
+    assert rows == [
+        "| cluttered-place-red-in-green | HCLM | cpu, option bc, CLIP no | 62 | 55 | - | - | - | 31 |",
+        "| cluttered-place-red-in-green | Pick&Place-only | cpu, option bc, CLIP no | - | - | 20 | - | - | - |"]

@@ -192,7 +192,9 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
         the task's default). The paper trains with 6 and tests 6..16.
     Returns:
       ``evaluate``'s dict plus task, method (``method_name``), n_additional, epoch,
-      pick_place_option.
+      pick_place_option, and the run's labels from its ``results.json`` (trained_on: the run's
+      task; preset, scale, pick_place_option_kind, clip_weights_used), so that
+      ``experiments.report`` can place the row.
     Raises:
       checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
     """
@@ -213,5 +215,9 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     rt = _runtime_for(task, config, policy)
     split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
     ev = evaluate(rt, state.variables, split_seeds)
-    return {"task": task_name, "method": method_name(config, option), "n_additional": n_cubes,
-            "epoch": int(meta["step"]), "pick_place_option": option, **ev}
+    saved = json.loads((checkpoints.checkpoint_root(Path(run_dir)).parent / RESULTS_FILE).read_text())
+    labels = {k: saved.get(k) for k in ("preset", "scale", "pick_place_option_kind",
+                                        "clip_weights_used")}
+    return {"task": task_name, "trained_on": saved["task"], "method": method_name(config, option),
+            "n_additional": n_cubes, "epoch": int(meta["step"]), "pick_place_option": option,
+            **labels, **ev}
