@@ -27,6 +27,7 @@ from flax import struct
 from mujoco import mjx
 
 from hclm_jax import config_checks as check
+from hclm_jax import sharding
 from hclm_jax import workspace as ws
 from hclm_jax.env.reward import stp_reward
 from hclm_jax.env import heightmap, kinematics, layout, physics, primitives
@@ -340,8 +341,9 @@ class BatchedEnv:
         self._step = jax.jit(jax.vmap(env.step))
 
     def reset(self, keys: jax.Array) -> EnvState:
-        """keys [B, ...] -> batched state."""
-        return self._reset(keys)
+        """keys [B, ...] -> batched state, its worlds split over the local devices
+        (``sharding.shard_worlds``; the step keeps that layout)."""
+        return self._reset(sharding.shard_worlds(keys))
 
     def step(self, state: EnvState, action: Action, check: bool = True) -> EnvState:
         """Batched step; concrete actions are checked first (``check_action``) unless told not to."""

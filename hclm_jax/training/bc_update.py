@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from hclm_jax import workspace
+from hclm_jax import sharding, workspace
 from hclm_jax.algorithms import bc
 from hclm_jax.networks import transporter
 from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
@@ -162,6 +162,7 @@ def update_step(nets: Networks, bc_config: bc.BCConfig, state: TrainState,
     before the update).
     """
     x, p0, p1, rot, applied = preprocess(bc_config, batch, key)
+    x, p0, p1, rot = sharding.constrain_worlds((x, p0, p1, rot))  # samples over the devices
     zero_rot = jnp.zeros_like(rot)
     pick, loss_pick, acc_pick = _net_update(
         nets.pick, nets.pick_opt, state.pick,

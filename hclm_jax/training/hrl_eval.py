@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import sharding
 from hclm_jax.algorithms import exploration, hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
 from hclm_jax.env.env import PICK_PLACE, PUSH
@@ -50,6 +51,7 @@ def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> 
     eps_p = exploration.push_epsilon(jnp.float32(0), exp, training=False)
     seeds = np.asarray(seeds, np.int64).reshape(-1)
     key = jax.random.PRNGKey(0) if key is None else key
+    variables = sharding.replicate(variables)  # beside worlds split over the devices
     max_steps = int(rt.env.task.max_steps)
     t0 = time.perf_counter()
     out = {k: [] for k in ("success", "length") + _COUNTS}

@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import sharding
 from hclm_jax import workspace as ws
 from hclm_jax.env.env import PICK_PLACE, Action, Env, EnvState
 from hclm_jax.training import interrupts
@@ -165,7 +166,7 @@ class _Compiled:
         return select_worlds(active, new, state)
 
     def reset(self, keys: jax.Array) -> EnvState:
-        return self._reset(keys)
+        return self._reset(sharding.shard_worlds(keys))  # worlds split over the devices
 
     def policy(self, policy, with_params: bool):
         """Jitted ``(params, keys [B], t, state [B]) -> (Action [B], valid [B])``."""
@@ -287,6 +288,8 @@ def run_episodes(env: Env, policy, seeds: Sequence[int], batch_size: int, record
     max_steps = int(env.task.max_steps if max_steps is None else max_steps)
     comp = _compiled_for(env)
     pol = comp.policy(policy, params is not None)
+    if params is not None:
+        params = sharding.replicate(params)  # beside worlds split over the devices
     t0 = time.perf_counter()
     out = {k: [] for k in ("success", "length", "final_progress", "ended_invalid")}
     episodes: list[EpisodeRecord] | None = [] if record else None
