@@ -74,7 +74,10 @@ RAVENS_ORACLE = {"block-insertion": 100, "place-red-in-green": 100, "align-box-c
                  "packing-boxes": 100, "stack-block-pyramid": 90}
 METHOD_NAMES = {"pp-only": "Pick&Place-only", "pp-random-push": "Pick&Place+Random push",
                 "pp-object-push": "Pick&Place+object-pixel push (ours, not the paper's)",
-                "romannet": "RoManNet", "romannet-demo": "RoManNet-demo", "hclm": "HCLM"}
+                "romannet": "RoManNet", "romannet-demo": "RoManNet-demo",
+                "romannet-demo-two-stream": "RoManNet-demo's high level and push net + HCLM's "
+                                            "two-stream option (ours, not the paper's)",
+                "hclm": "HCLM"}
 CLUTTERED = "cluttered-"
 
 
@@ -94,6 +97,16 @@ def _option_kind(d: dict) -> str:
     if opt == "rl":
         return "rl"
     return "oracle" if str(opt).startswith("oracle") else "bc"
+
+
+def _train_method(d: dict) -> str | None:
+    """The method of a results.json; a ``romannet-demo`` run written before RoManNet-demo had
+    its own GR-ConvNet option (its option a two-stream BC run) is ``romannet-demo-two-stream``,
+    not the paper's row."""
+    method = d.get("method")
+    if method == "romannet-demo" and str(d.get("pick_place_option", "")).startswith("bc two-stream"):
+        return "romannet-demo-two-stream"
+    return method
 
 
 def _labels(d: dict) -> dict:
@@ -129,7 +142,7 @@ def collect_runs(roots) -> list[dict]:
             if not isinstance(d, dict) or "task" not in d:
                 continue
             if "test_success_rate" in d:  # results.json of experiments.train
-                out.append({"kind": "train", "method": d.get("method"), "task": d["task"],
+                out.append({"kind": "train", "method": _train_method(d), "task": d["task"],
                             "success": d["test_success_rate"],
                             "length": d.get("test_mean_episode_length"),
                             "episodes": d.get("test_episodes"), "device": d.get("device"),
@@ -292,14 +305,16 @@ def table_oracle(bench) -> list[str]:
 def table_env(bench) -> list[str]:
     lines = ["## Simulator throughput (`experiments.bench --what env`)", "",
              "| device | blocks | batch | primitives/s | heightmaps/s | physics steps/primitive "
-             "| compile s | peak MB |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| share of raw MJX stepping | compile s | peak MB |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in bench:
         if r.get("what") != "env" or "error" in r:
             continue
         comp = r.get("compile_s", (r.get("compile_reset_s") or 0) + (r.get("compile_step_s") or 0))
         lines.append(f"| {r['device']} | {r['blocks']} | {r['batch']} | "
                      f"{r['primitives_per_s']:.1f} | {r['heightmaps_per_s']:.0f} | "
-                     f"{r['physics_steps_per_primitive']:.0f} | {comp:.0f} | "
+                     f"{r['physics_steps_per_primitive']:.0f} | "
+                     f"{_num(r.get('raw_mjx_share'))} | {comp:.0f} | "
                      f"{r['peak_memory_mb']:.0f} |")
     return lines
 

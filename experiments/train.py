@@ -1,18 +1,21 @@
 """Train pick/place options by behaviour cloning, or HCLM and its baselines, and test them.
 
-    python -m experiments.train --task block-insertion --method transporter|two-stream
+    python -m experiments.train --task block-insertion --method transporter|two-stream|romannet-bc
         [--demos N] [--steps S] [--batch-size B] [--run-dir DIR] [--data-dir DIR]
         [--preset small|cpu|default] [--clip-weights FILE] [--test-episodes N] [--resume]
         [--time-budget MINUTES]
-    python -m experiments.train --task cluttered-block-insertion [--method hclm|romannet-demo]
+    python -m experiments.train --task cluttered-block-insertion
+        [--method hclm|romannet-demo|romannet-demo-two-stream]
         [--ablation no-hierarchy|no-tsus|no-seq|alternating] [--options bc|oracle]
         [--option-checkpoint DIR] [--epochs N] [--preset small|cpu|default] ...
     python -m experiments.train --task cluttered-block-insertion --method romannet
         [--epochs N] [--preset small|cpu|default] ...   (RoManNet: push, pick and place by RL)
     ... [--set KEY=VALUE ...] [--list-settings]   (any field of the run's typed config)
 
-(issues 4 and 5; DESIGN sections 8 and 9). On a cluttered task the pipeline collects demos and
-trains the clean task's two-stream BC option first when they are missing.
+(issues 4, 5 and 13; DESIGN sections 8 and 9). On a cluttered task the pipeline collects demos
+and trains the clean task's BC option first when they are missing: two-stream for hclm and
+romannet-demo-two-stream (RoManNet-demo's high level and push net with HCLM's option; ours),
+RoManNet's pick and place GR-ConvNets (--method romannet-bc) for romannet-demo.
 
 Collects N oracle demos into DATA_DIR/TASK-N first if that dataset is missing, trains by BC
 with periodic validation on validation seeds (the best checkpoint by validation success is
@@ -41,8 +44,10 @@ import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
 from hclm_jax import overrides as hclm_overrides
 from experiments.cli_types import non_negative_int, positive_float, positive_int
 
-BC_METHODS = ("transporter", "two-stream")
-HRL_METHODS = ("hclm", "romannet-demo")  # = hrl_train.HRL_METHODS (not imported: JAX starts late)
+ROMANNET_BC = "romannet-bc"  # = romannet_bc_train.METHOD: RoManNet-demo's GR-ConvNets by BC
+BC_METHODS = ("transporter", "two-stream", ROMANNET_BC)
+# = hrl_train.HRL_METHODS (not imported: JAX starts late)
+HRL_METHODS = ("hclm", "romannet-demo", "romannet-demo-two-stream")
 RL_METHODS = ("romannet",)  # every primitive by RL, no BC option (romannet_train)
 
 
@@ -82,9 +87,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "oracle (an ablation, and a quick CPU run)")
     p.add_argument("--epochs", type=positive_int, default=None, help="hclm or romannet epochs (default: preset's)")
     p.add_argument("--option-checkpoint", default=None, metavar="DIR",
-                   help="hclm: use this BC run of the clean task as the pick&place option instead "
-                        "of runs/<clean task>-two-stream (e.g. a --method transporter run: the "
-                        "paper's 'HCLM with original Transporter')")
+                   help="hclm / romannet-demo(-two-stream): use this BC run of the clean task as "
+                        "the pick&place option instead of runs/<clean task>-two-stream (hclm; "
+                        "e.g. a --method transporter run: the paper's 'HCLM with original "
+                        "Transporter') or runs/<clean task>-romannet-bc (romannet-demo: a "
+                        "--method romannet-bc run)")
     p.add_argument("--ablation", choices=("no-hierarchy", "no-tsus", "no-seq", "alternating"),
                    default=None,
                    help="hclm ablation of the paper's Table IV: no-hierarchy (no learned high "
@@ -121,7 +128,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--ablation applies to --method hclm only")
     if args.option_checkpoint is not None and (args.method not in HRL_METHODS
                                                or args.options == "oracle"):
-        p.error("--option-checkpoint applies to --method hclm with --options bc only")
+        p.error("--option-checkpoint applies to --method " + ", ".join(HRL_METHODS)
+                + " with --options bc only")
     if args.method in RL_METHODS and (args.options == "oracle" or args.demos is not None
                                       or args.steps is not None):
         p.error(f"--method {args.method} trains every primitive by RL: no --options oracle, "
@@ -129,14 +137,31 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.method in HRL_METHODS + RL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     _check_settings(p, args)
+    if args.option_checkpoint is not None:
+        _check_option_checkpoint(p, args)
     return args
+
+
+def _check_option_checkpoint(p: argparse.ArgumentParser, args) -> None:
+    """Read ``--option-checkpoint``'s config before any work, so that a missing run, one of the
+    wrong method (romannet-demo needs a romannet-bc run, the others a Transporter-family run)
+    or of another task is one clear line (exit 2)."""
+    from hclm_jax.training import hrl_train
+
+    network = _hrl_config(args, args.option_checkpoint).option_network
+    try:
+        hrl_train.check_option_checkpoint(args.option_checkpoint, args.task, network)
+    except ValueError as e:
+        p.error(f"--option-checkpoint: {e}")
 
 
 def _check_settings(p: argparse.ArgumentParser, args) -> None:
     """Apply ``--set`` to the run's config once before any work, so that an unknown key or a bad
     value is one clear line (exit 2) and leaves no run directory behind."""
     try:
-        if args.method in BC_METHODS:
+        if args.method == ROMANNET_BC:
+            cfg = _romannet_bc_config(args)
+        elif args.method in BC_METHODS:
             cfg = _bc_config(args)
         elif args.method in RL_METHODS:
             cfg = _romannet_config(args)
@@ -172,6 +197,20 @@ def _bc_config(args):
                      rollout_batch_size=args.rollout_batch_size, seed=args.seed,
                      eval_every=args.eval_every, time_budget_s=_budget_s(args))
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
+    if args.learning_rate is not None:
+        cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
+    return hclm_overrides.apply(cfg, args.settings)
+
+
+def _romannet_bc_config(args):
+    """The ``RoManNetBCConfig`` of a ``--method romannet-bc`` run: preset, flags, then ``--set``."""
+    from hclm_jax.training import romannet_bc_train
+
+    cfg = romannet_bc_train.preset_config(
+        args.preset, args.task, n_demos=args.demos, steps=args.steps, batch_size=args.batch_size,
+        eval_episodes=args.eval_episodes, test_episodes=args.test_episodes,
+        rollout_batch_size=args.rollout_batch_size, seed=args.seed, eval_every=args.eval_every,
+        time_budget_s=_budget_s(args))
     if args.learning_rate is not None:
         cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
     return hclm_overrides.apply(cfg, args.settings)
@@ -218,13 +257,15 @@ def _run_dir(args):
 
 
 def run_bc(args) -> int:
-    from hclm_jax.training import bc_train
+    from hclm_jax.training import bc_train, romannet_bc_train
 
-    config = _bc_config(args)
+    if args.method == ROMANNET_BC:
+        config, run = _romannet_bc_config(args), romannet_bc_train.run_experiment
+    else:
+        config, run = _bc_config(args), bc_train.run_experiment
     run_dir = _run_dir(args)
     dataset = bc_train.default_dataset_path(args.data_dir, args.task, config.n_demos)
-    results = bc_train.run_experiment(config, run_dir, dataset, resume=args.resume,
-                                      progress=not args.no_progress)
+    results = run(config, run_dir, dataset, resume=args.resume, progress=not args.no_progress)
     print(json.dumps({k: results[k] for k in ("task", "method", "test_success_rate",
                                               "test_mean_episode_length", "test_episodes",
                                               "best_step", "steps_done", "stopped_by_time_budget",
@@ -280,8 +321,8 @@ def run_rl(args) -> int:
 
 
 # --method -> runner.
-RUNNERS = {"transporter": run_bc, "two-stream": run_bc, "hclm": run_hrl, "romannet-demo": run_hrl,
-           "romannet": run_rl}
+RUNNERS = {"transporter": run_bc, "two-stream": run_bc, ROMANNET_BC: run_bc, "hclm": run_hrl,
+           "romannet-demo": run_hrl, "romannet-demo-two-stream": run_hrl, "romannet": run_rl}
 
 
 def stopped_message(args, argv, signal_name: str) -> str:

@@ -77,7 +77,7 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     bc = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
     assert len(bc) == 1 and "| 100 | 93 |" in bc[0]
     assert any(l.startswith("| block-insertion | 100 | 100 | 1.00 | 100 | 12.5 |") for l in lines)
-    assert any("| 4096 | 1234.5 | 20000 | 276 | 80 | 9000 |" in l for l in lines)
+    assert any("| 4096 | 1234.5 | 20000 | 276 | - | 80 | 9000 |" in l for l in lines)
     assert "8192" not in text  # failed rows are left out
 
 

@@ -251,7 +251,7 @@ def test_report_labels_romannet_runs_as_rl(tmp_path):
     assert run["method"] == "romannet" and run["option_kind"] == "rl"
 
 
-# -- RoManNet-demo's pick and place GR-ConvNets by BC (issue 13 item 2, not yet wired) ---------
+# -- RoManNet-demo's pick and place GR-ConvNets by BC (issue 13 item 2; wired: test_romannet_demo) --
 
 def test_demo_pick_place_nets_are_grconvnets_trained_by_bc(variables):
     from hclm_jax.algorithms import romannet_bc
@@ -268,7 +268,7 @@ def test_demo_pick_place_nets_are_grconvnets_trained_by_bc(variables):
     losses = []
     for _ in range(6):
         state, m = romannet_bc.update_step(state, batch, CFG, 1e-2)
-        losses.append(float(m["train/loss"]))
+        losses.append(float(m["loss"]))
     # Chance level is log(12 * 8) + log(4 * 12 * 8) = 10.5; the loss falls from there.
     assert abs(losses[0] - (math.log(96) + math.log(384))) < 0.5
     assert losses[-1] < losses[0] - 1.0, losses

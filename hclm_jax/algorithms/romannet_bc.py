@@ -8,8 +8,10 @@ one-hot label over pixels x rotations, softmax cross-entropy, ``bc.action_loss``
 does not name RoManNet-demo's BC loss, ours), 1 pick rotation and the env's 36 place bins (as
 the two-stream Transporter). Adam (``BCConfig``'s default learning rate 1e-4, HCLM's BC).
 
-Pure functions over ``variables = {"pick": ..., "place": ...}``; not yet wired into a training
-run or the CLI (docs: /work/runs10/helper1_report.md).
+Pure functions over ``variables = {"pick": ..., "place": ...}``. The BC run over the demo
+datasets (``python -m experiments.train --method romannet-bc``) is
+``hclm_jax.training.romannet_bc_train``; the trained nets as HRL's pick&place option are
+``hclm_jax.training.romannet_option``.
 """
 from __future__ import annotations
 
@@ -61,13 +63,21 @@ class Batch(NamedTuple):
 
 def loss_fn(params: dict, batch: Batch, config: rm.RoManNetConfig) -> tuple[Array, dict]:
     """Mean over the batch of CE(pick logits, one-hot pick) + CE(place logits, one-hot place
-    (pixel, bin)) (paper IV-F's BC loss on each map)."""
+    (pixel, bin)) (paper IV-F's BC loss on each map).
+
+    Returns (loss [], {"loss_pick", "loss_place", "acc_pick", "acc_place"}: batch means; acc =
+    the fraction whose argmax is the label, as ``bc_update.update_step`` reports)."""
     chex.assert_rank([batch.obs, batch.pick, batch.place, batch.place_bin], [4, 2, 2, 1])
     pick, place = logits(params, batch.obs, config)
     l_pick = jax.vmap(bc.action_loss, in_axes=(0, 0, None))(pick, batch.pick, 0)
     l_place = jax.vmap(bc.action_loss)(place, batch.place, batch.place_bin)
+    px_pick, _ = jax.vmap(bc.argmax_action)(pick)
+    px_place, k_place = jax.vmap(bc.argmax_action)(place)
+    acc_pick = jnp.mean(jnp.all(px_pick == batch.pick, axis=-1))
+    acc_place = jnp.mean(jnp.all(px_place == batch.place, axis=-1) & (k_place == batch.place_bin))
     return jnp.mean(l_pick + l_place), {"loss_pick": jnp.mean(l_pick),
-                                        "loss_place": jnp.mean(l_place)}
+                                        "loss_place": jnp.mean(l_place),
+                                        "acc_pick": acc_pick, "acc_place": acc_place}
 
 
 @flax.struct.dataclass
@@ -85,12 +95,13 @@ def init_state(params: dict, learning_rate: float) -> BCState:
 @functools.partial(jax.jit, static_argnames=("config", "learning_rate"))
 def update_step(state: BCState, batch: Batch, config: rm.RoManNetConfig,
                 learning_rate: float) -> tuple[BCState, dict]:
-    """One Adam step on ``loss_fn``; returns (state, flat ``train/...`` metrics)."""
+    """One Adam step on ``loss_fn``; returns (state, {"loss", "loss_pick", "loss_place",
+    "acc_pick", "acc_place"} before the step; the BC loop writes them as ``train/...``)."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, config)
     updates, opt_state = optax.adam(learning_rate).update(grads, state.opt_state, state.params)
     new = state.replace(params=optax.apply_updates(state.params, updates), opt_state=opt_state,
                         step=state.step + 1)
-    return new, {"train/loss": loss, **{f"train/{k}": v for k, v in aux.items()}}
+    return new, {"loss": loss, **aux}
 
 
 def greedy_pick_place(variables: dict, x: Array, config: rm.RoManNetConfig

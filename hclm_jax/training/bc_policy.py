@@ -100,6 +100,12 @@ class TransporterAgent:
         """(pick variables, place variables): the ``params`` of ``params_policy(config)``."""
         return self.pick_variables, self.place_variables
 
+    @property
+    def rollout_policy(self) -> Callable:
+        """``policy(variables, key, state)``: ``params_policy(config)``, run with ``variables``
+        (``bc_train.make_env_evaluator``)."""
+        return params_policy(self.config)
+
 
 @functools.lru_cache(maxsize=8)
 def params_policy(config: TransporterConfig) -> Callable:

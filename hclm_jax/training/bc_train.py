@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import runtime
+from hclm_jax import runtime, sharding
 from hclm_jax.env import tasks
 from hclm_jax.env.env import Env
 from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
@@ -68,7 +68,8 @@ __all__ = [  # the re-exported names above, and this module's own
     "abstract_train_state", "default_init", "init_train_state", "make_chunk_fn", "make_networks",
     "preprocess", "sample_batch", "sampled_update", "train_chunk", "update_step",
     "transitions_from_dataset", "check_transitions", "device_data", "Evaluator",
-    "make_env_evaluator", "summarize_episodes", "TrainResult", "make_train",
+    "make_env_evaluator", "summarize_episodes", "TrainResult", "Learner", "transporter_learner",
+    "make_train",
     "default_dataset_path", "load_or_collect_demos", "summary_sentence", "run_experiment"]
 
 
@@ -130,7 +131,7 @@ def make_env_evaluator(task_name: str, batch_size: int, progress: bool = False) 
     env = Env(tasks.make(task_name))
 
     def evaluate(agent: TransporterAgent, seeds) -> dict:
-        out = rollout.run_episodes(env, params_policy(agent.config), np.asarray(seeds), batch_size,
+        out = rollout.run_episodes(env, agent.rollout_policy, np.asarray(seeds), batch_size,
                                    progress_bar=progress, params=agent.variables)
         return summarize_episodes(out.success, out.length,
                                   {"env_steps_per_s": out.env_steps / max(out.wall_s, 1e-9)})
@@ -151,6 +152,49 @@ def summarize_episodes(success, length, extra: Mapping[str, Any] | None = None) 
 
 # -- the loop ---------------------------------------------------------------------------------------
 
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    """The networks a BC run clones into, as ``make_train`` and ``run_experiment`` use them
+    (``transporter_learner``: the Transporter / two-stream nets of ``TrainConfig.network``;
+    ``romannet_bc_train.learner``: RoManNet-demo's GR-ConvNets).
+
+    Attributes:
+      check: ``check(data)`` raises ``ValueError`` on transitions the nets cannot train on.
+      init: ``init(key) -> state``, a fresh train state with an int ``step``.
+      abstract: ``abstract() -> state`` shapes and dtypes (the restore target of a checkpoint).
+      chunk: ``chunk(state, data, key) -> (state, mean metrics)`` of ``log_every`` updates on
+        the device transitions (``device_data``); metrics hold ``loss_pick``, ``loss_place``,
+        ``acc_pick`` and ``acc_place``. The input state's buffers may be donated.
+      agent: ``agent(state) -> agent`` with ``rollout_policy`` and ``variables`` (what
+        ``make_env_evaluator`` runs).
+      load: ``load(checkpoint, step) -> (agent, step)`` from a checkpoint of this learner.
+    """
+
+    check: Callable[[Mapping[str, Any]], None]
+    init: Callable[[jax.Array], Any]
+    abstract: Callable[[], Any]
+    chunk: Callable
+    agent: Callable[[Any], Any]
+    load: Callable
+
+
+def transporter_learner(config: TrainConfig, init_fn: Callable | None = None) -> Learner:
+    """``Learner`` of the pick and place nets of ``config.network`` (Transporter or two-stream);
+    ``init_fn``: ``init_train_state``'s network initialiser."""
+    nets = make_networks(config.network, config.bc.learning_rate)
+
+    def load(checkpoint, step):
+        agent, _, step = load_agent(checkpoint, step)
+        return agent, step
+
+    return Learner(check=lambda data: check_transitions(data, config.network),
+                   init=lambda key: init_train_state(nets, key, init_fn=init_fn),
+                   abstract=lambda: abstract_train_state(nets),
+                   chunk=make_chunk_fn(nets, config),
+                   agent=lambda state: TransporterAgent.from_state(config.network, state),
+                   load=load)
+
+
 @dataclasses.dataclass
 class TrainResult:
     state: TrainState
@@ -165,7 +209,8 @@ class TrainResult:
 def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.PathLike,
                evaluate_fn: Evaluator | None = None, resume: bool = False,
                init_fn: Callable | None = None, validation_seeds=None,
-               progress: bool = True) -> Callable[[jax.Array], TrainResult]:
+               progress: bool = True, learner: Learner | None = None
+               ) -> Callable[[jax.Array], TrainResult]:
     """``train(key)`` of a BC run writing ``run_dir/{metrics.jsonl, checkpoints/}``.
 
     Args:
@@ -178,11 +223,15 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
         without it an existing checkpoint is an error (nothing is overwritten).
       init_fn: network initialiser (``init_train_state``).
       validation_seeds: default ``seeds.validation_seeds(config.eval_episodes)``.
+      learner: the networks trained (default ``transporter_learner(config, init_fn)``); with
+        another learner ``config`` needs only the schedule fields (``steps``, ``log_every``,
+        ``eval_every``, ``eval_episodes``, ``batch_size``, ``time_budget_s``, ``task``,
+        ``method``, ``preset``) and ``checkpoint_config()``.
     """
-    check_transitions(data, config.network)
+    learner = transporter_learner(config, init_fn) if learner is None else learner
+    learner.check(data)
     run_dir = Path(run_dir)
-    nets = make_networks(config.network, config.bc.learning_rate)
-    chunk = make_chunk_fn(nets, config)
+    chunk = learner.chunk
     val_seeds = (seeds_lib.validation_seeds(config.eval_episodes) if validation_seeds is None
                  else np.asarray(validation_seeds))
 
@@ -197,14 +246,16 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                 f"{ckpt.root} already holds checkpoints (latest step {latest}); pass resume=True "
                 "(--resume) to continue, or choose another run directory")
         if latest is not None:
-            state, _ = ckpt.restore(abstract_train_state(nets), "latest")
+            state, _ = ckpt.restore(learner.abstract(), "latest")
             resumed_from = int(state.step)
         else:
-            state = init_train_state(nets, k_init, init_fn=init_fn)
+            state = learner.init(k_init)
         step = int(state.step)
         metrics_lib.rewind(run_dir, step)  # records a killed run wrote after its checkpoint
         writer = metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir))
-        dev_data = device_data(data)
+        # One copy per device of the state and the demos; each update's samples are split over
+        # the devices (``bc_update.update_step``, hclm_jax.sharding).
+        state, dev_data = sharding.replicate((state, device_data(data)))
         bar = metrics_lib.progress_bar(config.steps, step, f"BC {config.method}", progress)
         t_start = time.perf_counter()
         out_of_time = False
@@ -234,7 +285,7 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                 if evaluate_fn is not None and config.eval_episodes > 0:
                     t1 = time.perf_counter()
                     say(f"BC step {step}: validating on {len(val_seeds)} episodes")
-                    ev = evaluate_fn(TransporterAgent.from_state(config.network, state), val_seeds)
+                    ev = evaluate_fn(learner.agent(state), val_seeds)
                     record.update(metrics_lib.flatten("eval", ev))
                     record["eval/wall_s"] = time.perf_counter() - t1
                     say(f"BC step {step}: validation success {ev['success_rate']:.2f}, mean "
@@ -303,8 +354,12 @@ def summary_sentence(config: TrainConfig, test: dict, untrained: dict | None,
 def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path: str | os.PathLike,
                    resume: bool = False, progress: bool = True,
                    evaluator_factory: Callable[[str, int], Evaluator] = make_env_evaluator,
-                   test_seeds=None, demo_batch_size: int = 16) -> dict:
+                   test_seeds=None, demo_batch_size: int = 16,
+                   learner: Learner | None = None) -> dict:
     """Demos (collected if missing) -> BC -> test of the best checkpoint -> ``results.json``.
+
+    ``learner``: the networks trained (``make_train``; default the Transporter / two-stream nets
+    of ``config.network``).
 
     Returns the results dict: test success rate and mean episode length, seeds, config, device,
     wall time, best step, whether CLIP weights were used.
@@ -316,10 +371,11 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     data = transitions_from_dataset(dataset, config.n_demos)
     run_dir.mkdir(parents=True, exist_ok=True)  # after the data: a bad dataset leaves no run dir
     evaluate = evaluator_factory(config.task, config.rollout_batch_size)
+    learner = transporter_learner(config) if learner is None else learner
     train = make_train(config, data, run_dir, evaluate_fn=evaluate, resume=resume,
-                       progress=progress)
+                       progress=progress, learner=learner)
     result = train(jax.random.PRNGKey(config.seed))
-    agent, _, best_step = load_agent(result.checkpoint_dir, "best")
+    agent, best_step = learner.load(result.checkpoint_dir, "best")
     test = (seeds_lib.test_seeds(config.test_episodes) if test_seeds is None
             else np.asarray(test_seeds))
     t1 = time.perf_counter()
@@ -334,16 +390,14 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     untrained = None
     if config.compare_untrained and len(test):
         metrics_lib.status(f"running the untrained networks on the same {len(test)} test episodes")
-        nets = make_networks(config.network, config.bc.learning_rate)
         k_init, _ = jax.random.split(jax.random.PRNGKey(config.seed))  # ``make_train``'s init key
-        untrained = evaluate(TransporterAgent.from_state(config.network,
-                                                         init_train_state(nets, k_init)), test)
+        untrained = evaluate(learner.agent(learner.init(k_init)), test)
         record.update(metrics_lib.flatten("test_untrained", untrained))
     metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir)).write(
         result.steps_done, record)
     curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
                                          f"({config.preset} preset)")
-    ts = config.network.two_stream
+    use_clip = config.method == "two-stream" and config.network.two_stream.use_clip
     results = {
         "task": config.task, "method": config.method, "preset": config.preset,
         "scale": presets.scale_of(config.preset),
@@ -353,8 +407,8 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
         "stopped_by_time_budget": result.stopped_by_time_budget, "batch_size": config.batch_size,
         "n_demos": config.n_demos, "n_transitions": int(len(data["p0"])),
         "dataset": str(dataset_path),
-        "clip_weights_used": bool(config.method == "two-stream" and ts.use_clip),
-        "clip_weights": ts.clip_weights if config.method == "two-stream" and ts.use_clip else None,
+        "clip_weights_used": bool(use_clip),
+        "clip_weights": config.network.two_stream.clip_weights if use_clip else None,
         "device": runtime.device_description(),
         **metrics_lib.timing_fields(time.perf_counter() - t0, metrics_lib.last_wall_time(run_dir),
                                     result.wall_time),
@@ -365,7 +419,7 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     if untrained is not None:
         results["untrained_test_success_rate"] = untrained["success_rate"]
         results["untrained_test_mean_episode_length"] = untrained["mean_length"]
-    if config.method == "two-stream" and not ts.use_clip:
+    if config.method == "two-stream" and not use_clip:
         results["note"] = ("no CLIP weights given: the RGB stream is the lighter encoder trained "
                            "from scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
     checkpoints.write_json(results_path, results)

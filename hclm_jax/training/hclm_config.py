@@ -26,6 +26,8 @@ CPU_LEARNING_RATE = 1e-3  # DLAN's Adam step size at the ``cpu`` preset (preset_
 BEST_METRIC = "eval/success_rate"
 RESULTS_FILE = "results.json"
 ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
+# ``HCLMConfig.option_network``: the kind of BC run ``pick_place_checkpoint`` must be.
+OPTION_NETWORKS = ("transporter", "grconvnet")
 
 
 # -- config ---------------------------------------------------------------------------------------
@@ -49,6 +51,10 @@ class HCLMConfig:
       pick_place_checkpoint: BC checkpoint (run, checkpoint or step directory of
         ``python -m experiments.train --task <clean task> --method two-stream``) of the frozen
         pick&place option, used when ``run_hclm`` gets no ``pick_place_policy``.
+      option_network: what ``pick_place_checkpoint`` holds: "transporter" (default, HCLM's: a
+        ``--method two-stream`` or ``transporter`` BC run, ``bc_policy.TransporterAgent``) or
+        "grconvnet" (RoManNet-demo's, paper V-B: a ``--method romannet-bc`` run, RoManNet's pick
+        and place GR-ConvNets, ``romannet_option.GRConvNetAgent``).
       seed: seed of DLAN's init, exploration and replay sampling (episode seeds come from
         ``seeds.train_seeds`` and do not depend on it).
       progress: tqdm bars on stderr.
@@ -68,6 +74,7 @@ class HCLMConfig:
     num_envs: int = 64
     obs_stride: int = 1
     pick_place_checkpoint: str | None = None
+    option_network: str = "transporter"
     seed: int = 0
     progress: bool = True
     time_budget_s: float = 0.0
@@ -77,6 +84,7 @@ class HCLMConfig:
     def __post_init__(self):
         check.instance_of(self, "preset", str)
         check.boolean(self, "compare_pick_place_only")
+        check.one_of(self, "option_network", OPTION_NETWORKS)
         check.instance_of(self, "train", HRLTrainConfig)
         for name in ("num_envs", "obs_stride"):
             check.positive_int(self, name)
@@ -102,11 +110,15 @@ class HCLMConfig:
 
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
-        validation/test episodes), the option's path and the progress bars."""
+        validation/test episodes), the option's path and the progress bars. ``option_network``
+        is recorded only when it is not the default "transporter", so that runs written before
+        the field existed resume, and ``config_from_checkpoint`` rebuilds the option's kind."""
         d = checkpoints.to_jsonable(self)
         for k in ("epochs", "validation_episodes", "test_episodes"):
             d["train"]["hrl"].pop(k)
         d.pop("pick_place_checkpoint")
+        if self.option_network == "transporter":
+            d.pop("option_network")
         d.pop("progress")
         d.pop("time_budget_s")
         d.pop("preset")
@@ -201,18 +213,27 @@ _HIGH_LEVEL_SUFFIX = {"learned": "", "implicit-greedy": "-no-hierarchy",
                       "alternating": "-alternating"}
 
 
-HRL_METHODS = ("hclm", "romannet-demo")
+HRL_METHODS = ("hclm", "romannet-demo", "romannet-demo-two-stream")
+# The BC method whose run each HRL method's option is by default (``run_pipeline`` trains it at
+# ``runs/<clean task>-<method>`` when missing).
+OPTION_METHOD = {"hclm": "two-stream", "romannet-demo": "romannet-bc",
+                 "romannet-demo-two-stream": "two-stream"}
 
 
 def as_method(config: HCLMConfig, method: str) -> HCLMConfig:
     """``config`` turned into an HRL method of ``HRL_METHODS``.
 
     - ``hclm``: unchanged.
-    - ``romannet-demo`` (paper V-B, DESIGN section 9): the same frozen BC pick&place option,
-      the alternating high level, and a GR-ConvNet push network (``DLANConfig.push_network``;
-      width 32 as RoManNet, or the small preset's DLAN width at a reduced resolution) trained
-      by Q-learning with RoManNet's TPG target (``hrl_config.TPG_CONFIG``). Ours: RoManNet's LAE
-      exploration is not modelled (pushes explore with HCLM's epsilon schedule).
+    - ``romannet-demo`` (paper V-B, DESIGN section 9): RoManNet's pick and place GR-ConvNets
+      trained by BC on the clean task's demos as the frozen option (``option_network =
+      "grconvnet"``, a ``--method romannet-bc`` run), the alternating high level, and a
+      GR-ConvNet push network (``DLANConfig.push_network``; width 32 as RoManNet, or the
+      preset's DLAN width at a reduced resolution) trained by Q-learning with RoManNet's TPG
+      target (``hrl_config.TPG_CONFIG``). Ours: RoManNet's LAE exploration is not modelled
+      (pushes explore with HCLM's epsilon schedule).
+    - ``romannet-demo-two-stream`` (ours, not the paper's): ``romannet-demo``'s high level and
+      push network with HCLM's two-stream Transporter option (``option_network =
+      "transporter"``), so that the option's share of a difference can be told apart.
     """
     if method not in HRL_METHODS:
         raise ValueError(f"unknown HRL method {method!r}; valid: {', '.join(HRL_METHODS)}")
@@ -222,18 +243,25 @@ def as_method(config: HCLMConfig, method: str) -> HCLMConfig:
     dl = dataclasses.replace(config.train.dlan, push_network="grconvnet",
                              grconvnet=dataclasses.replace(config.train.dlan.grconvnet, width=width))
     hc = dataclasses.replace(config.hrl, high_level="alternating", seq=TPG_CONFIG)
-    return dataclasses.replace(config, train=dataclasses.replace(config.train, dlan=dl, hrl=hc))
+    option = "grconvnet" if method == "romannet-demo" else "transporter"
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, dlan=dl, hrl=hc),
+                               option_network=option)
 
 
 def method_name(config: HCLMConfig, option_name: str = "") -> str:
     """``hclm``, or with the suffixes of the ablations of Table IV: ``-no-hierarchy``,
     ``-alternating``, ``-no-tsus``, ``-no-seq``, ``-original-transporter`` (the option is a BC
-    run of ``--method transporter``); ``romannet-demo`` for ``as_method(c, "romannet-demo")``."""
+    run of ``--method transporter``), ``-grconvnet-option`` (RoManNet-demo's GR-ConvNet option);
+    ``romannet-demo`` for ``as_method(c, "romannet-demo")`` and ``romannet-demo-two-stream`` for
+    its high level and push network with a Transporter-family option."""
     hc = config.hrl
     option = "-original-transporter" if option_name.startswith("bc transporter") else ""
     if (config.train.dlan.push_network == "grconvnet" and hc.high_level == "alternating"
             and hc.seq == TPG_CONFIG):
-        return "romannet-demo" + option
+        two_stream = config.option_network == "transporter" and not option
+        return "romannet-demo" + ("-two-stream" if two_stream else "") + option
+    if config.option_network == "grconvnet":
+        option = "-grconvnet-option"
     grconv = "-grconvnet" if config.train.dlan.push_network == "grconvnet" else ""
     tpg = "-tpg" if hc.use_seq and hc.seq.region == "square" else ""
     tsus = "" if hc.use_tsus or not hc.learns_high_level else "-no-tsus"

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import workspace
+from hclm_jax import sharding, workspace
 from hclm_jax.algorithms import hrl
 from hclm_jax.algorithms.hrl import HRLBatch, HRLTrainConfig, HRLTrainState
 from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH
@@ -22,10 +22,10 @@ from hclm_jax.algorithms.replay import PrioritizedBuffer, make_prioritized_buffe
 from hclm_jax.env import tasks
 from hclm_jax.env.env import PICK_PLACE, PUSH, Action, BatchedEnv, Env, EnvConfig, EnvState
 from hclm_jax.training import bc_policy  # the option's policy, not the BC trainer
-from hclm_jax.training import rollout
+from hclm_jax.training import checkpoints, rollout
 from hclm_jax.training import seeds as seeds_lib
 
-from hclm_jax.training.hclm_config import ORACLE, HCLMConfig
+from hclm_jax.training.hclm_config import ORACLE, HCLMConfig, clean_task_name
 
 Array = jax.Array
 log = logging.getLogger(__name__)
@@ -156,8 +156,8 @@ def sampled_update(train_config: HRLTrainConfig, buffer: PrioritizedBuffer,
     """One ``hrl.update_step`` on a prioritized sample drawn with ``key``, new priorities
     written back. Returns (train_state, replay_state, metrics of ``_UPDATE_METRICS``)."""
     sample = buffer.sample(replay_state, key, beta)
-    train_state, m, priorities = hrl.update_step(
-        train_state, to_batch(sample.items, sample.weights), epoch, train_config)
+    batch = sharding.constrain_worlds(to_batch(sample.items, sample.weights))  # over the devices
+    train_state, m, priorities = hrl.update_step(train_state, batch, epoch, train_config)
     replay_state = buffer.update_priorities(replay_state, sample.indices, priorities)
     return train_state, replay_state, {k: m[k] for k in _UPDATE_METRICS}
 
@@ -341,6 +341,30 @@ class FreshWorlds:
         return state
 
 
+def check_option_checkpoint(checkpoint, task_name: str, option_network: str) -> dict:
+    """The checkpoint config of the BC run ``checkpoint`` (run, checkpoint or step directory)
+    if it can be ``task_name``'s frozen option of kind ``option_network``
+    (``HCLMConfig.option_network``): trained on the clean task, by a method of that kind.
+    Raises ``ValueError`` with one line saying what is wrong and how to train a fitting run."""
+    clean = clean_task_name(task_name)
+    method = "romannet-bc" if option_network == "grconvnet" else "two-stream"
+    train = f"train one with `python -m experiments.train --task {clean} --method {method}`"
+    try:
+        saved = checkpoints.load_config(checkpoint)
+    except checkpoints.CheckpointError as e:
+        raise ValueError(f"option checkpoint {checkpoint}: {e}; {train}") from None
+    kinds = {"grconvnet": ("romannet-bc",), "transporter": ("transporter", "two-stream")}
+    if saved.get("method") not in kinds[option_network]:
+        raise ValueError(
+            f"option checkpoint {checkpoint} is a {saved.get('method')!r} run; an option of kind "
+            f"{option_network!r} must be a {' or '.join(map(repr, kinds[option_network]))} BC run "
+            f"of {clean!r}; {train}")
+    if saved.get("task") != clean:
+        raise ValueError(f"option checkpoint {checkpoint} was trained on {saved.get('task')!r}; "
+                         f"{task_name!r} needs one of {clean!r}; {train}")
+    return saved
+
+
 def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
     """(policy or "oracle", description) of the frozen pick&place option."""
     if pick_place_policy is not None:
@@ -348,15 +372,18 @@ def _resolve_pick_place(task_name: str, config: HCLMConfig, pick_place_policy):
             return pick_place_policy, "oracle (task's scripted oracle: the oracle-options ablation)"
         name = getattr(pick_place_policy, "__qualname__", None) or type(pick_place_policy).__name__
         return pick_place_policy, f"given callable {name}"
-    clean = task_name[len(tasks.CLUTTERED_PREFIX):] if task_name.startswith(
-        tasks.CLUTTERED_PREFIX) else task_name
+    clean = clean_task_name(task_name)
     if config.pick_place_checkpoint is None:
+        method = "romannet-bc" if config.option_network == "grconvnet" else "two-stream"
         raise ValueError(
             f"HCLM needs a frozen pick&place option for {task_name!r}: pass pick_place_policy, or "
             f"set HCLMConfig.pick_place_checkpoint to a BC run of the clean task; train one with "
-            f"`python -m experiments.train --task {clean} --method two-stream`")
-    agent, bc_cfg, step = bc_policy.load_agent(config.pick_place_checkpoint, "best")
-    if bc_cfg.task != clean:
-        raise ValueError(f"pick_place_checkpoint {config.pick_place_checkpoint} was trained on "
-                         f"{bc_cfg.task!r}; {task_name!r} needs one of {clean!r}")
+            f"`python -m experiments.train --task {clean} --method {method}`")
+    check_option_checkpoint(config.pick_place_checkpoint, task_name, config.option_network)
+    if config.option_network == "grconvnet":
+        from hclm_jax.training import romannet_bc_train  # the GR-ConvNet option's loader
+
+        agent, bc_cfg, step = romannet_bc_train.load_agent(config.pick_place_checkpoint, "best")
+    else:
+        agent, bc_cfg, step = bc_policy.load_agent(config.pick_place_checkpoint, "best")
     return agent.policy, f"bc {bc_cfg.method} {config.pick_place_checkpoint} (step {step})"

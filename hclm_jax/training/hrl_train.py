@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hclm_jax import overrides as overrides_lib
+from hclm_jax import sharding
 from hclm_jax.algorithms import hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
 from hclm_jax.env.task import Task
@@ -64,10 +65,11 @@ from hclm_jax.training import seeds as seeds_lib
 from hclm_jax.training.hclm_config import (ABLATIONS, as_method, BEST_METRIC, clean_task_name,
                                            config_from_checkpoint, CPU_EPISODES_PER_EPOCH,
                                            CPU_EPOCHS, CPU_LEARNING_RATE, CPU_OBS_STRIDE,
-                                           HCLMConfig, HRL_METHODS, method_name, ORACLE,
+                                           HCLMConfig, HRL_METHODS, method_name,
+                                           OPTION_METHOD, OPTION_NETWORKS, ORACLE,
                                            preset_config, RESULTS_FILE, with_hrl)
 from hclm_jax.training.hrl_runtime import (_episode_keys, _resolve_pick_place, _runtime_for,
-                                           FreshWorlds, can_update, dlan_to_env_pixel,
+                                           check_option_checkpoint, FreshWorlds, can_update, dlan_to_env_pixel,
                                            dlan_view, make_buffer, PickPlacePolicy, policy_step,
                                            sampled_update, static_train_config, store,
                                            store_and_update, to_batch, transition_spec,
@@ -80,7 +82,8 @@ Array = jax.Array
 log = logging.getLogger(__name__)
 __all__ = [  # re-exported and own names
     "ABLATIONS", "BEST_METRIC", "CPU_EPISODES_PER_EPOCH", "CPU_EPOCHS", "CPU_LEARNING_RATE",
-    "CPU_OBS_STRIDE", "EXACT_RESUME_MAX_BYTES", "FreshWorlds", "HCLMConfig", "HRL_METHODS", "ORACLE",
+    "CPU_OBS_STRIDE", "EXACT_RESUME_MAX_BYTES", "FreshWorlds", "HCLMConfig", "HRL_METHODS",
+    "OPTION_METHOD", "OPTION_NETWORKS", "ORACLE", "check_option_checkpoint",
     "PickPlacePolicy", "RESULTS_FILE", "ValuedPickPlacePolicy", "_runtime_for",
     "abstract_checkpoint", "as_method", "can_update", "clean_task_name", "config_from_checkpoint",
     "dlan_to_env_pixel", "dlan_view", "evaluate", "evaluate_run", "is_hclm_checkpoint", "load_run",
@@ -191,6 +194,9 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     k_act, k_upd = jax.random.fold_in(run_key, 1), jax.random.fold_in(run_key, 2)
     if replay_state is None:
         replay_state = rt.buffer.init()
+    # Worlds split over the local devices, the rest one copy per device (hclm_jax.sharding).
+    train_state, replay_state = sharding.replicate((train_state, replay_state))
+    state = None if state is None else sharding.shard_worlds(state)
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
                                    epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
     stopped_by_time_budget = False
@@ -323,8 +329,12 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
                  bc_run_dir: str | os.PathLike | None = None,
                  bc_time_budget_s: float | None = None, method: str = "hclm",
                  settings: Sequence[str] = (), **overrides) -> dict:
-    """Demos (if missing) -> two-stream BC of the clean task (if missing) -> HCLM (or another
+    """Demos (if missing) -> BC option of the clean task (if missing) -> HCLM (or another
     method of ``HRL_METHODS``, ``as_method``) -> test.
+
+    The option is a BC run of ``OPTION_METHOD[method]``: two-stream for ``hclm`` and
+    ``romannet-demo-two-stream``, RoManNet-demo's GR-ConvNets (``romannet_bc_train``) for
+    ``romannet-demo``.
 
     Args:
       task_name: cluttered task, e.g. ``cluttered-block-insertion``.
@@ -333,9 +343,11 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
       data_dir: where demo datasets live (``bc_train.default_dataset_path``).
       clip_weights: CLIP RN50 .npz for the BC option and DLAN (None: lighter RGB encoder).
       resume: continue a killed HCLM run (a BC run without results is always resumed).
-      pick_place_checkpoint: an existing BC run to use; default ``bc_run_dir``, trained first
-        when it has no ``results.json``.
-      bc_run_dir: default ``runs/<clean task>-two-stream`` (``experiments.train``'s BC default).
+      pick_place_checkpoint: an existing BC run to use (checked by
+        ``hrl_runtime.check_option_checkpoint``); default ``bc_run_dir``, trained first when it
+        has no ``results.json``.
+      bc_run_dir: default ``runs/<clean task>-<OPTION_METHOD[method]>`` (``experiments.train``'s
+        BC default).
       bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
       settings: dotted ``KEY=VALUE`` overrides of the HCLM config (``hclm_jax.overrides``,
         ``experiments.train --set``), applied last.
@@ -344,17 +356,26 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
         ``learning_rate`` (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
         ignored.
     """
-    from hclm_jax.training import bc_train
+    from hclm_jax.training import bc_train, romannet_bc_train
 
     clean = clean_task_name(task_name)
+    if method not in HRL_METHODS:
+        raise ValueError(f"unknown HRL method {method!r}; valid: {', '.join(HRL_METHODS)}")
+    option_method = OPTION_METHOD[method]
     if pick_place_checkpoint is None:
-        bc_dir = Path(bc_run_dir or f"runs/{clean}-two-stream")
+        bc_dir = Path(bc_run_dir or f"runs/{clean}-{option_method}")
         if not (bc_dir / RESULTS_FILE).exists():
-            bc_cfg = bc_train.preset_config(preset, clean, "two-stream", clip_weights,
-                                            time_budget_s=bc_time_budget_s)
+            if option_method == romannet_bc_train.METHOD:
+                bc_cfg = romannet_bc_train.preset_config(preset, clean,
+                                                         time_budget_s=bc_time_budget_s)
+                run_bc = romannet_bc_train.run_experiment
+            else:
+                bc_cfg = bc_train.preset_config(preset, clean, option_method, clip_weights,
+                                                time_budget_s=bc_time_budget_s)
+                run_bc = bc_train.run_experiment
             dataset = bc_train.default_dataset_path(data_dir, clean, bc_cfg.n_demos)
-            bc_train.run_experiment(bc_cfg, bc_dir, dataset,
-                                    resume=(bc_dir / "checkpoints").exists(), progress=progress)
+            run_bc(bc_cfg, bc_dir, dataset, resume=(bc_dir / "checkpoints").exists(),
+                   progress=progress)
         pick_place_checkpoint = str(bc_dir)
     top = {k: overrides.pop(k) for k in ("num_envs", "seed", "time_budget_s") if k in overrides}
     hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
