@@ -9,7 +9,9 @@
 
 ``--what env``: primitives/s (one primitive = push or pick&place, settling and the heightmap of
 the result included) and heightmaps/s against batch size, physics steps and simulated seconds
-per primitive, compile times (all sizes compiled at once, in parallel threads, before any is
+per primitive, the share of raw MJX stepping reached (physics steps/s of the primitive loop
+over those of a bare ``mjx.step`` loop of the same worlds and batch, controls held), compile
+times (all sizes compiled at once, in parallel threads, before any is
 timed) and peak memory, on whatever device JAX uses (printed). Actions are
 random: half pushes, half pick&places, each starting on a random visible object pixel. Results
 are printed as a table and appended as JSON lines to ``--out`` if given.
@@ -50,6 +52,9 @@ def _runtime():
     from hclm_jax import runtime
 
     return runtime
+
+
+RAW_PHYSICS_STEPS = 100  # --what env: physics steps per timed run of raw MJX stepping
 
 
 def _peak_memory_bytes() -> int:
@@ -98,9 +103,9 @@ def random_actions(key, obs):
     return jax.vmap(one)(keys, obs.segmentation)
 
 
-def _compile_all(batch_sizes, reset, step, acts, render) -> dict:
-    """{batch: {"reset", "step", "acts", "render": compiled executables, "compile_s"} or the
-    exception}: every batch size compiled ahead of the timed runs, in parallel threads (XLA
+def _compile_all(batch_sizes, reset, step, acts, render, raw) -> dict:
+    """{batch: {"reset", "step", "acts", "render", "raw": compiled executables, "compile_s"} or
+    the exception}: every batch size compiled ahead of the timed runs, in parallel threads (XLA
     compiles outside the GIL), so that compile time does not add up over sizes."""
     import jax
     import jax.numpy as jnp
@@ -113,7 +118,8 @@ def _compile_all(batch_sizes, reset, step, acts, render) -> dict:
         st = jax.eval_shape(reset, keys)
         a = jax.eval_shape(acts, key_s, st.obs)
         out = {"reset": reset.lower(keys).compile(), "step": step.lower(st, a).compile(),
-               "acts": acts.lower(key_s, st.obs).compile(), "render": render.lower(st).compile()}
+               "acts": acts.lower(key_s, st.obs).compile(), "render": render.lower(st).compile(),
+               "raw": raw.lower(st).compile()}
         out["compile_s"] = time.perf_counter() - t0
         return out
 
@@ -149,6 +155,7 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     import numpy as np
 
     from hclm_jax.env import env as E
+    from hclm_jax.env import physics
     from hclm_jax.env.task import BlocksTask
 
     if roots is None:
@@ -159,15 +166,20 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     step = jax.jit(jax.vmap(env.step))
     acts = jax.jit(random_actions)
     render = jax.jit(jax.vmap(lambda st: env.observe(st.pstate, st.fields)))
+    # Raw MJX stepping of the same worlds: RAW_PHYSICS_STEPS steps with the controls held (no
+    # IK, no primitive schedule, no settle test, no heightmap), the ceiling the primitive loop
+    # is measured against ("share of raw MJX stepping", issue 12 item 4).
+    raw = jax.jit(jax.vmap(lambda st: physics.step(env.model_for(st), st.pstate,
+                                                   st.pstate.data.ctrl, RAW_PHYSICS_STEPS)))
     dt = env.scene.config.timestep
     device = _runtime().device_description()
     print(f"device: {device}")
     print(f"scene: {n_blocks} loose 4 cm blocks, timestep {dt} s, "
           f"{env.scene.mj_model.nv} dofs, max_geom_pairs/contact points "
           f"{[float(env.scene.mj_model.numeric_data[i]) for i in range(env.scene.mj_model.nnumeric)]}")
-    compiled = _compile_all(batch_sizes, reset, step, acts, render)
+    compiled = _compile_all(batch_sizes, reset, step, acts, render, raw)
     header = f"{'B':>6} {'prim/s':>10} {'hmaps/s':>10} {'steps/prim':>10} {'sim s/prim':>10} " \
-             f"{'compile s':>10} {'peak MB':>9}"
+             f"{'raw share':>10} {'compile s':>10} {'peak MB':>9}"
     print(header)
     rows = []
     for b in batch_sizes:
@@ -200,12 +212,20 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
                 hm = render_b(state)
             jax.block_until_ready(hm)
             t_render = time.perf_counter() - t0
+            jax.block_until_ready(fns["raw"](state))  # warm-up run
+            t0 = time.perf_counter()
+            for _ in range(iters):
+                ps = fns["raw"](state)
+            jax.block_until_ready(ps)
+            raw_steps_per_s = b * iters * RAW_PHYSICS_STEPS / (time.perf_counter() - t0)
             phys = float(np.mean(np.asarray(n_phys)))
             failed = int(np.asarray(state.info["physics_failed"]).sum())
             row = {
                 "what": "env", "device": device, "batch": b, "blocks": n_blocks,
                 "primitives_per_s": b * iters / t_steps, "heightmaps_per_s": b * iters / t_render,
                 "physics_steps_per_primitive": phys, "sim_seconds_per_primitive": phys * dt,
+                "raw_physics_steps_per_s": raw_steps_per_s,
+                "raw_mjx_share": b * iters * phys / t_steps / raw_steps_per_s,
                 "compile_s": fns["compile_s"], "reset_run_s": t_reset_run,
                 "first_step_s": t_first_step,
                 "peak_memory_mb": _peak_memory_bytes() / 2**20, "iters": iters,
@@ -219,7 +239,8 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
             continue
         rows.append(row)
         print(f"{b:>6} {row['primitives_per_s']:>10.1f} {row['heightmaps_per_s']:>10.1f} "
-              f"{phys:>10.1f} {phys * dt:>10.2f} {fns['compile_s']:>10.1f} {row['peak_memory_mb']:>9.0f}")
+              f"{phys:>10.1f} {phys * dt:>10.2f} {row['raw_mjx_share']:>10.2f} "
+              f"{fns['compile_s']:>10.1f} {row['peak_memory_mb']:>9.0f}")
         _record(out, row)
     return rows
 
