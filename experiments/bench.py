@@ -3,6 +3,7 @@
     python -m experiments.bench --what env [--batch-sizes 1,16,256] [--blocks 12] [--iters 5]
     python -m experiments.bench --what oracle [--tasks block-insertion,...] [--episodes 100]
         [--batch-size 100]
+    python -m experiments.bench --what devices [--devices 1,2,4] [--batch-sizes 4] [--blocks 12]
     python -m experiments.bench --what train [--presets cpu,default] [--algorithms
         bc-transporter,bc-two-stream,hclm] [--online-rotations touched,all] [--iters 3]
     ... --what env|oracle [--set KEY=VALUE ...] [--list-settings]
@@ -21,6 +22,10 @@ are printed as a table and appended as JSON lines to ``--out`` if given.
 success rate, mean episode length, episodes/s, demos/s (successful episodes/s) and env-steps/s,
 compile time. Default tasks: all twelve (the cluttered ones are references: the oracle does not
 push).
+
+``--what devices``: primitives/s of the batched env and updates/s of the cpu preset's HCLM
+update with the worlds and samples split over 1, 2, ... local devices (``--devices 1,2,4``;
+fake CPU devices with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``).
 
 ``--what train``: FLOPs, memory, compile time and updates/s of one BC or HCLM update per preset,
 and the projected H100 wall time of the preset's protocol (``experiments.bench_train``).
@@ -245,6 +250,82 @@ def bench_env(batch_sizes, n_blocks: int, iters: int, out, timestep: float | Non
     return rows
 
 
+def bench_devices(counts, batch: int, n_blocks: int, iters: int, out, preset: str = "cpu"):
+    """Primitives/s of the batched env and updates/s of the HCLM update (``preset``'s DLAN and
+    replay batch) with the worlds and the update's samples split over 1, 2, ... local devices
+    (``hclm_jax.sharding``, switched by ``HCLM_JAX_DEVICES`` in this process), issue 16 item 5.
+
+    Fake CPU devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``) share the same
+    cores, so on a CPU this measures the overhead of the split, not a speed-up.
+    """
+    import os
+
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import bench_train as bt
+    from hclm_jax import sharding
+    from hclm_jax.algorithms import hrl
+    from hclm_jax.env import env as E
+    from hclm_jax.env.task import BlocksTask
+    from hclm_jax.training import hrl_train
+
+    env = E.Env(BlocksTask(n_blocks=n_blocks))
+    batched = E.BatchedEnv(env)
+    acts = jax.jit(random_actions)
+    tc = hrl_train.static_train_config(hrl_train.preset_config(preset))
+    update_batch = bt._hrl_batch(tc, hrl_train.preset_config(preset).hrl.replay.batch_size)
+    update = jax.jit(lambda st, b: hrl.update_step(st, sharding.constrain_worlds(b),
+                                                   jnp.int32(0), tc))
+    device = _runtime().device_description()
+    print(f"device: {device}; {batch} worlds of {n_blocks} blocks; HCLM update of the {preset} "
+          f"preset at batch {update_batch.r_t.shape[0]}")
+    print(f"{'devices':>7} {'prim/s':>10} {'updates/s':>10} {'1st env s':>10} {'1st upd s':>10}")
+    rows = []
+    old = os.environ.get(sharding.DEVICES_ENV)
+    try:
+        for d in counts:
+            os.environ[sharding.DEVICES_ENV] = str(d)
+            keys = jax.random.split(jax.random.PRNGKey(0), batch)
+            t0 = time.perf_counter()
+            state = batched.reset(keys)
+            state = jax.block_until_ready(
+                batched.step(state, acts(jax.random.PRNGKey(1), state.obs), check=False))
+            first_env = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for i in range(iters):
+                state = batched.step(state, acts(jax.random.PRNGKey(10 + i), state.obs),
+                                     check=False)
+            jax.block_until_ready(state)
+            env_s = time.perf_counter() - t0
+            ts = sharding.replicate(hrl.init_train_state(jax.random.key(1), tc,
+                                                         update_batch.obs_tm1[:1]))
+            t0 = time.perf_counter()
+            ts = jax.block_until_ready(update(ts, update_batch)[0])
+            first_upd = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for _ in range(iters):
+                ts = update(ts, update_batch)[0]
+            jax.block_until_ready(ts)
+            upd_s = time.perf_counter() - t0
+            row = {"what": "devices", "device": device, "devices": d, "batch": batch,
+                   "blocks": n_blocks, "primitives_per_s": batch * iters / env_s,
+                   "preset": preset, "update_batch": int(update_batch.r_t.shape[0]),
+                   "updates_per_s": iters / upd_s, "update_s": upd_s / iters,
+                   "first_env_step_s": first_env, "first_update_s": first_upd, "iters": iters,
+                   "worlds_on_devices": len(state.obs.height.sharding.device_set)}
+            rows.append(row)
+            print(f"{d:>7} {row['primitives_per_s']:>10.2f} {row['updates_per_s']:>10.2f} "
+                  f"{first_env:>10.1f} {first_upd:>10.1f}")
+            _record(out, row)
+    finally:
+        if old is None:
+            os.environ.pop(sharding.DEVICES_ENV, None)
+        else:
+            os.environ[sharding.DEVICES_ENV] = old
+    return rows
+
+
 def bench_oracle(task_names, episodes: int, batch_size: int, out, roots=None,
                  settings: Sequence[str] = ()):
     """Oracle success and speed per task (see the module docstring); returns the rows.
@@ -297,8 +378,11 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out, roots=None,
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--what", choices=["env", "oracle", "train"], default="env",
+    p.add_argument("--what", choices=["env", "oracle", "train", "devices"], default="env",
                    help="what to benchmark")
+    p.add_argument("--devices", default=None,
+                   help="--what devices: comma-separated device counts (default: 1 and all "
+                        "local devices)")
     p.add_argument("--batch-sizes", default="1,16,256,1024,4096",
                    help="comma-separated batch sizes (default: 1,16,256,1024,4096)")
     p.add_argument("--blocks", type=int, default=12, help="loose 4 cm blocks in the scene (default 12)")
@@ -325,8 +409,8 @@ def main(argv=None):
            "scene.solver_iterations=6; after --timestep), and for --what oracle task.* (each "
            "task's config, e.g. task.clutter.n_additional=8); not for --what train")
     args = p.parse_args(argv)
-    if args.what == "train" and (args.settings or args.list_settings):
-        p.error("--set and --list-settings apply to --what env and oracle; --what train "
+    if args.what in ("train", "devices") and (args.settings or args.list_settings):
+        p.error(f"--set and --list-settings apply to --what env and oracle; --what {args.what} "
                 "benchmarks the presets' configs")
     if args.what == "train":
         from experiments import bench_train as bt
@@ -344,6 +428,27 @@ def main(argv=None):
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, record=_record)
+        return
+    if args.what == "devices":
+        import jax
+
+        n = jax.local_device_count()
+        try:
+            counts = ([1, n] if n > 1 else [1]) if args.devices is None else [
+                int(c) for c in args.devices.split(",") if c.strip()]
+            sizes = [int(c) for c in args.batch_sizes.split(",") if c.strip()]
+        except ValueError:
+            p.error("--devices and --batch-sizes must be comma-separated integers")
+        if not counts or min(counts) < 1 or max(counts) > n:
+            p.error(f"--devices must list counts from 1 to the {n} local devices (fake CPU "
+                    "devices: XLA_FLAGS=--xla_force_host_platform_device_count=N)")
+        if len(sizes) != 1 or sizes[0] < 1 or args.iters < 1 or args.blocks < 1:
+            p.error("--what devices takes one --batch-sizes value, and --iters, --blocks >= 1")
+        bad = [c for c in counts if sizes[0] % c]
+        if bad:
+            p.error(f"--batch-sizes {sizes[0]} must be a multiple of every device count ({bad})")
+        _runtime().enable_compilation_cache()
+        bench_devices(counts, sizes[0], args.blocks, args.iters, args.out)
         return
     if args.what == "oracle":
         from hclm_jax.env import tasks

@@ -131,3 +131,15 @@ def test_device_count_setting_is_checked(monkeypatch):
     monkeypatch.setenv(sharding.DEVICES_ENV, "1")
     assert sharding.device_count() == 1
     sharding.check_divisible(3, "num_envs")
+
+
+def test_bench_devices_rejects_bad_counts(capsys):
+    from experiments import bench
+
+    for argv, msg in ((["--devices", "0"], "--devices must list counts"),
+                      (["--devices", "1", "--batch-sizes", "4,8"], "one --batch-sizes value"),
+                      (["--devices", "1", "--set", "env.primitive.settle_steps=5"],
+                       "--what devices benchmarks")):
+        with pytest.raises(SystemExit) as e:
+            bench.main(["--what", "devices", *argv])
+        assert e.value.code == 2 and msg in capsys.readouterr().err
