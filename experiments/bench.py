@@ -273,8 +273,9 @@ def bench_devices(counts, batch: int, n_blocks: int, iters: int, out, preset: st
     env = E.Env(BlocksTask(n_blocks=n_blocks))
     batched = E.BatchedEnv(env)
     acts = jax.jit(random_actions)
-    tc = hrl_train.static_train_config(hrl_train.preset_config(preset))
-    update_batch = bt._hrl_batch(tc, hrl_train.preset_config(preset).hrl.replay.batch_size)
+    config = hrl_train.preset_config(preset)
+    tc = hrl_train.static_train_config(config)
+    update_batch = bt._hrl_batch(tc, config.hrl.replay.batch_size)
     update = jax.jit(lambda st, b: hrl.update_step(st, sharding.constrain_worlds(b),
                                                    jnp.int32(0), tc))
     device = _runtime().device_description()

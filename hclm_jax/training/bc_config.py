@@ -86,15 +86,7 @@ class TrainConfig:
         want = "resnet43" if self.method == "transporter" else "two_stream"
         check.require(self, "network.backbone", self.network.backbone == want,
                       f"{want!r} for method {self.method!r}", self.network.backbone)
-        for name in ("n_demos", "steps", "batch_size", "log_every", "eval_every",
-                     "rollout_batch_size"):
-            check.positive_int(self, name)
-        for name in ("eval_episodes", "test_episodes", "seed"):
-            check.non_negative_int(self, name)
-        check.real(self, "time_budget_s", 0, unit="s", note="0: no budget")
-        for name in ("eval_every", "steps"):
-            check.require(self, name, getattr(self, name) % self.log_every == 0,
-                          f"a multiple of log_every ({self.log_every})")
+        check_schedule(self)
 
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed or evaluated: everything that
@@ -102,6 +94,20 @@ class TrainConfig:
         and the preset's name (so that an evaluation of the checkpoint can label its result)."""
         keep = ("task", "method", "network", "bc", "n_demos", "batch_size", "seed", "preset")
         return {k: checkpoints.to_jsonable(getattr(self, k)) for k in keep}
+
+
+def check_schedule(config) -> None:
+    """``check``-style errors for the data and schedule fields that every BC run config has
+    (``TrainConfig``'s, and ``romannet_bc_train.RoManNetBCConfig``'s, which mean the same)."""
+    for name in ("n_demos", "steps", "batch_size", "log_every", "eval_every",
+                 "rollout_batch_size"):
+        check.positive_int(config, name)
+    for name in ("eval_episodes", "test_episodes", "seed"):
+        check.non_negative_int(config, name)
+    check.real(config, "time_budget_s", 0, unit="s", note="0: no budget")
+    for name in ("eval_every", "steps"):
+        check.require(config, name, getattr(config, name) % config.log_every == 0,
+                      f"a multiple of log_every ({config.log_every})")
 
 
 def network_config(method: str, preset: str = "default", clip_weights: str | None = None,

@@ -33,7 +33,7 @@ from hclm_jax.algorithms import romannet as rm
 from hclm_jax.algorithms import romannet_bc
 from hclm_jax.networks.grconvnet import GRConvNetConfig
 from hclm_jax.networks.transporter import TransporterConfig
-from hclm_jax.training import bc_train, checkpoints, romannet_option
+from hclm_jax.training import bc_config, bc_train, checkpoints, romannet_option
 from hclm_jax.training.bc_update import preprocess, sample_batch
 from hclm_jax.training.presets import PRESETS
 
@@ -89,15 +89,7 @@ class RoManNetBCConfig:
         h, w = workspace.IMAGE_SHAPE
         check.require(self, "obs_stride", h % self.obs_stride == 0 and w % self.obs_stride == 0,
                       f"a divisor of the {h}x{w} heightmap's sides")
-        for name in ("n_demos", "steps", "batch_size", "log_every", "eval_every",
-                     "rollout_batch_size"):
-            check.positive_int(self, name)
-        for name in ("eval_episodes", "test_episodes", "seed"):
-            check.non_negative_int(self, name)
-        check.real(self, "time_budget_s", 0, unit="s", note="0: no budget")
-        for name in ("eval_every", "steps"):
-            check.require(self, name, getattr(self, name) % self.log_every == 0,
-                          f"a multiple of log_every ({self.log_every})")
+        bc_config.check_schedule(self)
         self.algo  # RoManNetConfig's checks of network and place_rotations
 
     @property
