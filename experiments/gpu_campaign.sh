@@ -15,11 +15,13 @@
 # Jobs, in order, each skipped when too little time is left:
 #   1. bench_train: XLA cost / memory of the BC and HCLM updates and updates/s (--what train)
 #   2. bench_env: primitives/s and heightmaps/s at three batch sizes (--what env)
-#   3. bc: demos + two-stream BC on block-insertion (the HCLM option), 100 test episodes
-#   4. hclm: HCLM on cluttered-block-insertion with that option, and Pick&Place-only on the
+#   3. bc: demos + two-stream BC on TASK (the HCLM option), 100 test episodes
+#   4. hclm: HCLM on cluttered-TASK with that option, and Pick&Place-only on the
 #      same seeds (results.json), validation and a 100-episode test inside the time budget
 #   5. pp_random_push: Pick&Place+Random push with the same option and seeds
-#   6. bc_transporter: Transporter BC on block-insertion
+#   6. bc_transporter: Transporter BC on TASK
+# TASK is $CAMPAIGN_TASK (default block-insertion; place-red-in-green is where HCLM learns best at
+# the cpu preset).
 # Each training run gets --time-budget so that it still validates, tests and writes
 # results.json before its limit. Run from the repository root. OUT_DIR gets campaign.log (one
 # line per job start / end with elapsed seconds), one log per job, bench JSONL, and
@@ -29,6 +31,7 @@ R=$(realpath -m "${1:?usage: gpu_campaign.sh OUT_DIR [DEADLINE_S] [PRESET] [DRY]
 DEADLINE_S=${2:-1500}
 PRESET=${3:-cpu}
 DRY=${4:-0}
+TASK=${CAMPAIGN_TASK:-block-insertion}
 REPO=$(pwd)
 WORK=${CAMPAIGN_WORK:-$R/work}  # run directories with checkpoints and demo data: not results
 mkdir -p "$R/runs" "$WORK"
@@ -92,27 +95,27 @@ job bench_env 60 200 python3 -m experiments.bench --what env "${BENCH_ENV[@]}" \
 # Training: a third of what is left for BC, the rest for HCLM (its test and the Pick&Place-only
 # comparison need about 5 minutes at the cpu preset on a GPU).
 bc_s=$(( $(left) / 3 ))
-job bc "$NEED_TRAIN" $(( bc_s + 120 )) python3 -m experiments.train --task block-insertion \
-  --method two-stream --preset "$PRESET" --run-dir runs/block-insertion-two-stream \
+job bc "$NEED_TRAIN" $(( bc_s + 120 )) python3 -m experiments.train --task $TASK \
+  --method two-stream --preset "$PRESET" --run-dir runs/$TASK-two-stream \
   --time-budget "$(minutes $(( bc_s - 90 )))" --no-progress "${BC[@]}"
-keep runs/block-insertion-two-stream bc-two-stream-block-insertion
-if [ -f "$WORK/runs/block-insertion-two-stream/results.json" ]; then
+keep runs/$TASK-two-stream bc-two-stream-$TASK
+if [ -f "$WORK/runs/$TASK-two-stream/results.json" ]; then
   hclm_s=$(( $(left) - 240 ))
   job hclm "$NEED_TRAIN" $(( hclm_s + 180 )) python3 -m experiments.train \
-    --task cluttered-block-insertion --preset "$PRESET" \
-    --option-checkpoint runs/block-insertion-two-stream --run-dir runs/cbi-hclm \
+    --task cluttered-$TASK --preset "$PRESET" \
+    --option-checkpoint runs/$TASK-two-stream --run-dir runs/cluttered-$TASK-hclm \
     --time-budget "$(minutes $(( hclm_s - 300 )))" --no-progress "${HCLM[@]}"
-  keep runs/cbi-hclm hclm-cluttered-block-insertion
-  job pp_random_push 30 300 python3 -m experiments.evaluate --task cluttered-block-insertion \
-    --checkpoint runs/block-insertion-two-stream --policy pp-random-push "${EVAL[@]}" \
-    --out "$R/runs/pp-random-push-cluttered-block-insertion.json"
+  keep runs/cluttered-$TASK-hclm hclm-cluttered-$TASK
+  job pp_random_push 30 300 python3 -m experiments.evaluate --task cluttered-$TASK \
+    --checkpoint runs/$TASK-two-stream --policy pp-random-push "${EVAL[@]}" \
+    --out "$R/runs/pp-random-push-cluttered-$TASK.json"
 else
   log "skip hclm and pp_random_push: no BC option (see $R/bc.log)"
 fi
 job bc_transporter "$NEED_TRAIN" $(( $(left) - 10 )) python3 -m experiments.train \
-  --task block-insertion --method transporter --preset "$PRESET" \
-  --run-dir runs/block-insertion-transporter --time-budget "$(minutes $(( $(left) - 150 )))" \
+  --task $TASK --method transporter --preset "$PRESET" \
+  --run-dir runs/$TASK-transporter --time-budget "$(minutes $(( $(left) - 150 )))" \
   --no-progress "${BC[@]}"
-keep runs/block-insertion-transporter bc-transporter-block-insertion
+keep runs/$TASK-transporter bc-transporter-$TASK
 log "all jobs ended"
 touch "$R/DONE"

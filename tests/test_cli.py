@@ -33,7 +33,8 @@ def test_clip_weights_with_the_transporter_are_refused(capsys):
 
 def test_building_a_scene_prints_no_warning_the_user_cannot_act_on(capfd):
     """MuJoCo's empty-prefix warning (the UR5e is attached unprefixed on purpose) is dropped,
-    from both its Python warning and its C callback; other MuJoCo warnings still pass."""
+    from both its Python warning and its C callback; other MuJoCo warnings still pass. A task
+    with its own physics step (packing-boxes: 2.5 ms) gets no attach-conflict warning either."""
     import warnings
 
     import mujoco
@@ -44,6 +45,7 @@ def test_building_a_scene_prints_no_warning_the_user_cannot_act_on(capfd):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any Python warning fails the test
         Env(tasks.make("block-insertion"))
+        assert Env(tasks.make("packing-boxes")).scene.mj_model.opt.timestep == 0.0025
     out, err = capfd.readouterr()
     assert "WARNING" not in out + err and "prefix" not in out + err
     seen = []

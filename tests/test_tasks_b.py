@@ -114,6 +114,26 @@ def test_clean_oracle_succeeds(name):
     assert (~finite).sum() <= (1 if name == "packing-boxes" else 0), (name, finite)
 
 
+def test_packing_boxes_halves_the_physics_step_and_keeps_the_control_step():
+    """Issue 15: packing-boxes runs 2.5 ms physics steps (4 per 10 ms control step); the other
+    tasks keep 5 ms (2 per control step); ``task.timestep_divisor=1`` restores 5 ms."""
+    import dataclasses
+
+    for name, dt, substeps in (("packing-boxes", 0.0025, 4), ("cluttered-packing-boxes", 0.0025, 4),
+                               ("block-stacking", 0.005, 2)):
+        scene_config, prim = E.physics_settings(tasks.make(name), E.EnvConfig())
+        assert (scene_config.timestep, prim.control_substeps) == pytest.approx((dt, substeps)), name
+        assert prim.control_dt(scene_config.timestep) == pytest.approx(0.01)
+    off = tasks.make("packing-boxes", dataclasses.replace(packing_boxes.default_config(), timestep_divisor=1))
+    scene_config, prim = E.physics_settings(off, E.EnvConfig())
+    assert (scene_config.timestep, prim.control_substeps) == pytest.approx((0.005, 2))
+    env = rollout("packing-boxes").env  # the env the oracle test steps
+    assert env.scene.mj_model.opt.timestep == pytest.approx(0.0025)
+    assert env.primitive_config.control_substeps == 4 and env.config.primitive.control_substeps == 2
+    with pytest.raises(ValueError, match="timestep_divisor"):
+        dataclasses.replace(packing_boxes.default_config(), timestep_divisor=0)
+
+
 @pytest.mark.parametrize("name", CLEAN)
 def test_cluttered_version_occludes_targets(name):
     clean = rollout(name)

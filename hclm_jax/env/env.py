@@ -181,21 +181,43 @@ def clip_action(action: Action) -> tuple[Action, jax.Array]:
     return Action(primitive=prim, p0=p0, p1=p1, rot=rot), changed
 
 
+def physics_settings(task: Task, config: EnvConfig, scene_config: SceneConfig | None = None
+                     ) -> tuple[SceneConfig, primitives.PrimitiveConfig]:
+    """The scene settings and primitive settings a task's env runs with: ``scene_config``
+    (``SceneConfig()`` if None) with its timestep divided by ``task.timestep_divisor`` d, and
+    ``config.primitive`` with d times its ``control_substeps``, so that a control step lasts as
+    long as it does with d = 1 and every count of control steps (schedules, settling) means the
+    same time."""
+    scene_config = SceneConfig() if scene_config is None else scene_config
+    d = task.timestep_divisor
+    if d == 1:
+        return scene_config, config.primitive
+    return (dataclasses.replace(scene_config, timestep=scene_config.timestep / d),
+            dataclasses.replace(config.primitive,
+                                control_substeps=config.primitive.control_substeps * d))
+
+
 class Env:
     """One world of a task; all methods are pure functions of their arguments.
 
     Args:
       task: the task (object pool, layouts, progress, oracle).
       config: environment settings; ``EnvConfig()`` if None.
-      scene_config: physics settings of the scene; ``SceneConfig()`` if None.
-      scene: an already built scene for ``task.pool`` (built from it if None).
+      scene_config: physics settings of the scene; ``SceneConfig()`` if None. Its timestep is
+        divided by ``task.timestep_divisor`` (``physics_settings``).
+      scene: an already built scene for ``task.pool`` (built from it if None; its timestep is
+        taken as it is).
+
+    ``config`` stays as given; ``primitive_config`` is what the primitives run with (its
+    ``control_substeps`` times the task's timestep divisor).
     """
 
     def __init__(self, task: Task, config: EnvConfig | None = None,
                  scene_config: SceneConfig | None = None, scene: Scene | None = None):
         self.task = task
-        self.scene = build_scene(task.pool, scene_config) if scene is None else scene
         self.config = EnvConfig() if config is None else config
+        scene_config, self.primitive_config = physics_settings(task, self.config, scene_config)
+        self.scene = build_scene(task.pool, scene_config) if scene is None else scene
         scene = self.scene
         ids = scene.ids
         bound = np.array(scene.mj_model.geom_size, dtype=np.float64)
@@ -256,7 +278,7 @@ class Env:
         pstate, arm = self._home_arm(pstate)
         pstate = physics.forward(m, pstate)
         if self.task.reset_settle_steps:
-            cfg = dataclasses.replace(self.config.primitive, settle_steps=self.task.reset_settle_steps)
+            cfg = dataclasses.replace(self.primitive_config, settle_steps=self.task.reset_settle_steps)
             pstate, _ = primitives.settle(self.scene, cfg, pstate, arm, m)
         progress = self.task.progress(self.scene, pstate, fields, goal)
         return EnvState(
@@ -294,7 +316,7 @@ class Env:
         n_bins = jnp.where(action.primitive == PUSH, ws.PUSH_ROTATIONS, ws.PLACE_ROTATIONS)
         rot = action.rot * (2.0 * jnp.pi / n_bins)
         out = primitives.run(
-            self.scene, self.config.primitive, state.pstate, state.arm, action.primitive,
+            self.scene, self.primitive_config, state.pstate, state.arm, action.primitive,
             jnp.stack([x0, y0]), jnp.stack([x1, y1]), rot,
             h[action.p0[0], action.p0[1]], h[action.p1[0], action.p1[1]], jnp.max(h), m,
             trace=trace,

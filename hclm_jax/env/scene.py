@@ -163,6 +163,11 @@ def build_scene(pool: Sequence[tuple[str, int]], config: SceneConfig | None = No
     spec.option.ls_iterations = config.ls_iterations
     if config.robot:
         robot = mujoco.MjSpec.from_file(str(MJCF_DIR / "ur5e.xml"))
+        # The robot's file carries its own options; give it the scene's, so that attaching does
+        # not warn about the conflict (the parent's values win either way).
+        robot.option.timestep = config.timestep
+        robot.option.iterations = config.solver_iterations
+        robot.option.ls_iterations = config.ls_iterations
         with _no_empty_prefix_warning():
             spec.attach(robot, frame=spec.worldbody.add_frame(), prefix="")
 

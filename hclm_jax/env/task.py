@@ -47,6 +47,10 @@ class Task:
       reset_settle_steps: control steps of settling after the layout (drops need it).
       max_half_extent: {template: bound on its geoms' half sizes over all episodes} for
         templates whose sizes change per episode (the heightmap's windows depend on it).
+      timestep_divisor: the task's physics runs at ``SceneConfig.timestep`` / this, with this
+        many times ``PrimitiveConfig.control_substeps`` physics steps per control step, so
+        control steps and every schedule counted in them are unchanged (``Env`` applies it).
+        Tasks built from a ``TaskConfig`` take its ``timestep_divisor``.
     """
 
     name: str = "task"
@@ -54,6 +58,10 @@ class Task:
     max_steps: int = 10
     reset_settle_steps: int = 0
     max_half_extent: dict | None = None
+
+    @property
+    def timestep_divisor(self) -> int:
+        return int(getattr(getattr(self, "config", None), "timestep_divisor", 1))
 
     def init(self, key: jax.Array, scene: Scene, fields) -> tuple[layout.Layout, Any, Goal]:
         """Draw an episode: (layout, model fields, goal)."""

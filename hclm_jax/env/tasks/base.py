@@ -29,16 +29,21 @@ class TaskConfig:
         y = 0 line between the halves (ours: keeps everything reachable and fully in view);
         default 0.02.
       clutter: grey cubes of the cluttered version (default ``ClutterConfig()``: 6 cubes).
+      timestep_divisor: the task's physics step is ``SceneConfig.timestep`` divided by this,
+        the control step unchanged (``Task.timestep_divisor``; ours, >= 1): 1 for every task but
+        packing-boxes (its subclass documents why).
     """
 
     max_steps: int
     cluttered_max_steps: int
     edge_margin: float = 0.02
     clutter: C.ClutterConfig = C.ClutterConfig()
+    timestep_divisor: int = 1
 
     def __post_init__(self):
         check.at_least(self, "max_steps", 1)
         check.at_least(self, "cluttered_max_steps", 1)
+        check.at_least(self, "timestep_divisor", 1)
 
     def pool(self, base_pool, cluttered: bool) -> tuple[tuple[str, int], ...]:
         """The task's object pool: ``base_pool``, then the clutter cubes if ``cluttered``."""

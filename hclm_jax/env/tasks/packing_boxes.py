@@ -76,6 +76,11 @@ class PackingBoxesConfig(TaskConfig):
       done_fraction: the oracle counts a box as packed above this fraction inside (ours).
       box_clearance: clearance (m) added to each box's footprint radius when boxes are laid out.
       min_visible_pixels: the oracle needs this many visible pixels of a box (ours).
+      timestep_divisor: 2 (ours, session 12): physics at 2.5 ms instead of 5 ms, control steps
+        still 10 ms. At 5 ms a push that strikes a small light box (5-6 cm, 36-60 g) near its
+        vertical edge drove it into the mat and made it fly (0.4 % of random primitives, some
+        of them non-finite; docs/design-notes.md "Fuzzing"); at 2.5 ms the fuzzer found none.
+        It doubles the physics steps of a primitive on this task only.
     """
 
     max_steps: int = 20
@@ -94,6 +99,7 @@ class PackingBoxesConfig(TaskConfig):
     done_fraction: float = 0.99
     box_clearance: float = 0.01
     min_visible_pixels: int = 16
+    timestep_divisor: int = 2
 
     def __post_init__(self):
         super().__post_init__()
