@@ -8,13 +8,20 @@
 DIR is a run directory, its ``checkpoints/`` directory or one ``step_*`` directory. Runs N
 greedy episodes (default 100) on the test seeds, prints the success rate and mean episode length
 and writes them as JSON to FILE (default DIR/evaluate-TASK-SPLIT-N.json; never overwritten).
-A missing or corrupt checkpoint exits 1 with a message; bad arguments exit 2.
+A missing or corrupt checkpoint exits 1 with a one-line message; bad arguments, and a run that
+is neither a BC option nor an HCLM run (e.g. ``--method romannet``), exit 2.
+
+A BC run (``python -m experiments.train --method transporter|two-stream|romannet-bc``; the last:
+RoManNet-demo's pick and place GR-ConvNets, ``hclm_jax.training.romannet_bc_train``) is a greedy
+pick&place policy; the JSON names its method, preset and whether CLIP weights were used (never
+for the Transporter and romannet-bc).
 
 Baselines of the paper's Table II from a clean task's BC run: ``--task cluttered-X`` with the
 default ``--policy option`` is Pick&Place-only; ``--policy pp-random-push`` alternates that
 option with pushes from uniformly random pixels and directions (Pick&Place+Random push,
 ``hclm_jax.training.baselines``); ``--policy pp-object-push`` starts those pushes on object
-pixels only (this project's variant before session 6).
+pixels only (this project's variant before session 6). The paper's baselines use the two-stream
+option; with a romannet-bc run they are RoManNet-demo's nets under the same policy (ours).
 
 An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
 own pick&place option; ``--n-additional K`` changes the number of grey cubes (6..16) for the
@@ -82,7 +89,8 @@ def main(argv=None) -> int:
     from hclm_jax import runtime
 
     runtime.enable_compilation_cache()
-    from hclm_jax.training import bc_train, checkpoints, hrl_train, presets, seeds
+    from hclm_jax.training import (bc_train, checkpoints, hrl_train, presets, romannet_bc_train,
+                                   seeds)
 
     if hrl_train.is_hclm_checkpoint(args.checkpoint):
         return _evaluate_hclm(args)
@@ -92,11 +100,14 @@ def main(argv=None) -> int:
         if not args.task.startswith(tasks.CLUTTERED_PREFIX):
             print("error: --n-additional applies to cluttered tasks only", file=sys.stderr)
             return 2
-    try:
-        agent, config, step = bc_train.load_agent(args.checkpoint, args.step)
+    try:  # a BC run of any method: transporter, two-stream or romannet-bc
+        agent, config, step = romannet_bc_train.load_bc_agent(args.checkpoint, args.step)
     except checkpoints.CheckpointError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _error(e)
         return 1
+    except ValueError as e:  # a run of a method that is not a pick&place option
+        _error(f"{e}; evaluate takes those and HCLM runs")
+        return 2
     split_seeds = (seeds.test_seeds if args.split == "test" else seeds.validation_seeds)(args.episodes)
     t0 = time.perf_counter()
     batch = min(args.batch_size, args.episodes)
@@ -108,7 +119,7 @@ def main(argv=None) -> int:
         from hclm_jax.env.env import Env
         from hclm_jax.training import baselines, rollout
 
-        policy = bc_train.params_policy(agent.config)
+        policy = agent.rollout_policy  # params_policy of its nets (Transporter or GR-ConvNet)
         if args.policy in ("pp-random-push", "pp-object-push"):
             start = "uniform" if args.policy == "pp-random-push" else "objects"
             policy = baselines.alternating_policy(policy, push_start=start)
@@ -136,6 +147,11 @@ def main(argv=None) -> int:
           f"{'' if args.n_additional is None else f'-clutter{args.n_additional}'}.json")
     _write(path, result)
     return 0
+
+
+def _error(e) -> None:
+    """``error: MESSAGE`` on stderr as one line (an orbax error inside ``e`` may span several)."""
+    print("error: " + " ".join(str(e).split()), file=sys.stderr)
 
 
 def _roots(args) -> dict:
@@ -190,10 +206,10 @@ def _evaluate_hclm(args) -> int:
             out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
                                          args.split, args.n_additional)
     except checkpoints.CheckpointError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _error(e)
         return 1
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _error(e)
         return 2
     result = {"checkpoint": str(args.checkpoint), "split": args.split, **out,
               **_settings_record(args),

@@ -9,11 +9,12 @@ primitives from the perspective camera.
 ``--task`` takes any registered task name, or ``blocks`` (12 loose blocks, the default). Files:
 ``OUT/<task>_seed<S>_heightmap.png``, ``..._view.png`` and, with ``--gif``, ``..._episode.gif``.
 
-With ``--checkpoint`` (a BC run of ``experiments.train --method transporter|two-stream`` or an
-HCLM run) the GIF shows a greedy episode of that policy on test seed ``--seed`` (default: the
-first test seed) of its task (or ``--task``): one heightmap frame per step with the chosen
-primitive drawn on it (pick&place: pick circle red, place circle green with the rotation bin;
-push: a yellow arrow from its start along its direction), and the last frame with the outcome.
+With ``--checkpoint`` (a BC run of ``experiments.train --method
+transporter|two-stream|romannet-bc`` or an HCLM run) the GIF shows a greedy episode of that
+policy on test seed ``--seed`` (default: the first test seed) of its task (or ``--task``): one
+heightmap frame per step with the chosen primitive drawn on it (pick&place: pick circle red,
+place circle green with the rotation bin; push: a yellow arrow from its start along its
+direction), and the last frame with the outcome.
 Files: ``OUT/<task>_<run name>_seed<S>_policy.gif`` and the frames as one PNG strip.
 
 ``--set`` changes the scene of a task (not of a ``--checkpoint`` episode, which runs the run's
@@ -148,7 +149,7 @@ def policy_episode(checkpoint, task_name, seed):
 
     from hclm_jax.env import tasks
     from hclm_jax.env.env import Env
-    from hclm_jax.training import bc_train, hrl_train, rollout, seeds
+    from hclm_jax.training import hrl_train, romannet_bc_train, rollout, seeds
 
     seed = int(seeds.test_seeds(1)[0]) if seed is None else seed
     reset_keys, policy_keys = rollout.episode_keys(np.array([seed]))
@@ -164,13 +165,13 @@ def policy_episode(checkpoint, task_name, seed):
                                   zero, zero)
             return action, rt.step(st, action)[0]
     else:
-        agent, config, _ = bc_train.load_agent(checkpoint, "best")
+        # A BC run of any method (transporter, two-stream, romannet-bc).
+        agent, config, _ = romannet_bc_train.load_bc_agent(checkpoint, "best")
         task_name = task_name or config.task
         env = Env(tasks.make(task_name))
         step = jax.jit(jax.vmap(env.step))
         state = jax.jit(jax.vmap(env.reset))(reset_keys)
-        policy = jax.jit(jax.vmap(lambda k, s: bc_train.params_policy(agent.config)(
-            agent.variables, k, s)))
+        policy = jax.jit(jax.vmap(lambda k, s: agent.rollout_policy(agent.variables, k, s)))
 
         def act(t, st):
             action, _ = policy(jax.random.split(jax.random.fold_in(policy_keys[0], t), 1), st)
@@ -255,9 +256,12 @@ def main(argv=None):
         args.seed = args.seed if any(a.startswith("--seed") for a in (argv or sys.argv[1:])) else None
         try:
             render_policy(args)
-        except checkpoints.CheckpointError as e:
-            print(f"error: {e}", file=sys.stderr)
+        except checkpoints.CheckpointError as e:  # missing or corrupt
+            print("error: " + " ".join(str(e).split()), file=sys.stderr)
             sys.exit(1)
+        except ValueError as e:  # not a policy run, or a task the run was not trained for
+            print("error: " + " ".join(str(e).split()), file=sys.stderr)
+            sys.exit(2)
         return
 
     import jax

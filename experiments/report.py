@@ -13,7 +13,8 @@ to ``--out``) these tables:
 - the ablations (paper Table IV);
 - generalization to 6..16 grey cubes (paper Table III): evaluations with
   ``experiments.evaluate --n-additional K`` of policies trained with 6;
-- pick&place options by BC on the clean tasks (Transporter paper, 100 demos);
+- pick&place options by BC on the clean tasks (Transporter paper, 100 demos): transporter,
+  two-stream and romannet-bc (RoManNet-demo's GR-ConvNets) runs, each row its own method;
 - oracle success per task (Ravens' oracles);
 - simulator throughput (``--what env`` rows);
 
@@ -79,6 +80,9 @@ METHOD_NAMES = {"pp-only": "Pick&Place-only", "pp-random-push": "Pick&Place+Rand
                                             "two-stream option (ours, not the paper's)",
                 "hclm": "HCLM"}
 CLUTTERED = "cluttered-"
+# Methods whose run is a pick&place option trained by BC (``romannet_bc_train.BC_METHODS``;
+# romannet-bc: RoManNet-demo's pick and place GR-ConvNets, ours to measure).
+BC_METHODS = ("transporter", "two-stream", "romannet-bc")
 
 
 def _load_json(path: Path):
@@ -276,14 +280,16 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
 
 
 def table_bc(runs) -> list[str]:
+    """One row per BC run (results.json) of a method of ``BC_METHODS``, named by its method,
+    with its preset and CLIP label; the paper column is the Transporter's for every method."""
     lines = ["## Pick&place options by BC, clean tasks (Transporter paper, 100 demos)", "",
              "| task | method | Transporter paper % | ours % | ours: episodes, device, run |",
              "| --- | --- | --- | --- | --- |"]
     for r in runs:
-        if r["kind"] != "train" or r["method"] not in ("transporter", "two-stream"):
+        if r["kind"] != "train" or r["method"] not in BC_METHODS:
             continue
         paper = TRANSPORTER_100_DEMOS.get(r["task"])
-        note = _note(r)
+        note = _note(r, f"preset {r['preset']}, CLIP {_clip(r)}, ")
         lines.append(f"| {r['task']} | {r['method']} | {_num(paper, '{:g}')} | "
                      f"{_pct(r['success'])} | {note} |")
     return lines

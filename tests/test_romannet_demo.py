@@ -241,3 +241,211 @@ def test_pipeline_trains_the_methods_option_first_when_missing(method, option, t
     (cfg,) = ran
     assert cfg.pick_place_checkpoint == f"runs/{CLEAN}-{option}"
     assert cfg.option_network == ("grconvnet" if option == "romannet-bc" else "transporter")
+
+
+# -- a romannet-bc run in experiments.evaluate / render / report (issue 13 item 2) ------------
+
+class WorldState(NamedTuple):  # what the baselines and the option read of one world's state
+    obs: Obs
+    steps: jax.Array
+
+
+def _one_obs(seed=3):
+    rng = np.random.default_rng(seed)
+    return Obs(rgb=jnp.asarray(rng.integers(0, 255, workspace.IMAGE_SHAPE + (3,)), jnp.uint8),
+               height=jnp.asarray(rng.uniform(0, 0.05, workspace.IMAGE_SHAPE), jnp.float32))
+
+
+def test_evaluate_runs_a_romannet_bc_run_as_the_option_and_the_report_lists_it(
+        small, bc_run, tmp_path, monkeypatch, capsys):
+    """``experiments.evaluate --checkpoint <romannet-bc run>`` as Pick&Place-only and
+    Pick&Place+Random push on the cluttered task: the policy it rolls out is the saved
+    GR-ConvNets' (episodes stubbed: the env's compile takes minutes on this CPU; the real
+    rollout is ``test_evaluate_romannet_bc_end_to_end``), and its JSON carries the labels of the
+    other BC checkpoints, which the report shows on their own rows."""
+    from experiments import evaluate, report
+    from hclm_jax.env.env import PUSH
+    from hclm_jax.training import rollout
+
+    cfg, state = small
+    obs = _one_obs()
+    x = romannet_option.view(workspace.network_input(obs.rgb, obs.height), cfg.obs_stride)
+    p0, p1, rot = romannet_bc.greedy_pick_place(state.params, x, cfg.algo)
+    acted = []
+
+    def fake_run_episodes(env, policy, seeds, batch_size, progress_bar=False, params=None, **kw):
+        jax.tree_util.tree_map(np.testing.assert_array_equal, params, state.params)
+        act = jax.jit(policy)
+        acted.append([act(params, jax.random.key(t), WorldState(obs, jnp.int32(t)))[0]
+                      for t in (0, 1)])
+        n = len(seeds)
+        return rollout.RolloutResult(
+            seeds=np.asarray(seeds), success=np.arange(n) % 2 == 0, length=np.full(n, 3, np.int32),
+            final_progress=np.zeros(n, np.float32), ended_invalid=np.zeros(n, bool), episodes=None,
+            wall_s=1.0, env_steps=3 * n)
+
+    monkeypatch.setattr(rollout, "run_episodes", fake_run_episodes)
+    out_dir = tmp_path / "evals"
+    out_dir.mkdir()
+    for policy in ("option", "pp-random-push"):
+        out = out_dir / f"{policy}.json"
+        assert evaluate.main(["--task", CLUTTERED, "--checkpoint", str(bc_run), "--episodes", "3",
+                              "--policy", policy, "--out", str(out)]) == 0
+        d = json.loads(out.read_text())
+        assert {k: d[k] for k in ("method", "trained_on", "preset", "scale", "clip_weights_used",
+                                  "pick_place_option_kind", "policy", "episodes", "step")} == {
+            "method": "romannet-bc", "trained_on": CLEAN, "preset": "small", "scale": "smoke",
+            "clip_weights_used": False, "pick_place_option_kind": "bc", "policy": policy,
+            "episodes": 3, "step": 10}
+        assert d["success_rate"] == pytest.approx(2 / 3) and d["mean_length"] == 3.0
+        # The pick&place step is the greedy action of the saved nets, mapped to the heightmap.
+        pp, second = acted[-1]
+        assert int(pp.primitive) == PICK_PLACE and int(pp.rot) == int(rot)
+        np.testing.assert_array_equal(pp.p0, romannet_option.env_pixel(p0, cfg.obs_stride))
+        np.testing.assert_array_equal(pp.p1, romannet_option.env_pixel(p1, cfg.obs_stride))
+        assert int(second.primitive) == (PUSH if policy == "pp-random-push" else PICK_PLACE)
+    assert "success rate 0.667" in capsys.readouterr().out
+    # The report: each evaluation its own row, named by the policy and the option's method.
+    runs = report.collect_runs([out_dir])
+    assert sorted(r["method"] for r in runs) == ["pp-only (romannet-bc)",
+                                                 "pp-random-push (romannet-bc)"]
+    rows = [line for line in report.table_small_scale(runs) if line.startswith(f"| {CLUTTERED} |")]
+    assert [line.split(" | ")[1:7] for line in rows] == [
+        ["pp-only (romannet-bc)", "small", "bc", "no", "67", "3.00"],
+        ["pp-random-push (romannet-bc)", "small", "bc", "no", "67", "3.00"]]
+    assert not [line for line in report.table_cluttered(runs) if "| 67 / 3.00 |" in line]
+
+
+def _err_lines(capsys):
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return [line for line in err.splitlines() if line.startswith("error:")]
+
+
+def test_evaluate_and_render_refuse_a_non_option_or_corrupt_checkpoint_in_one_line(
+        bc_run, tmp_path, capsys):
+    """A RoManNet (all-RL) run is not a pick&place option: exit 2; a romannet-bc run saved with
+    other nets than its config says, or with its weights gone, is corrupt: exit 1 (as a corrupt
+    Transporter checkpoint); each with one ``error:`` line."""
+    import shutil
+
+    from experiments import evaluate, render
+
+    rl = tmp_path / "rl" / "checkpoints"
+    rl.mkdir(parents=True)
+    (rl / "config.json").write_text(json.dumps({"format_version": checkpoints.FORMAT_VERSION,
+                                                "config": {"task": CLUTTERED, "algo": {},
+                                                           "num_envs": 1}}))
+    args = ["--task", CLUTTERED, "--checkpoint"]
+    assert evaluate.main(args + [str(rl.parent)]) == 2
+    (err,) = _err_lines(capsys)
+    assert "is a 'romannet' run, not a pick&place option trained by BC" in err
+    assert "transporter, two-stream, romannet-bc" in err
+    with pytest.raises(SystemExit) as e:
+        render.main(["--checkpoint", str(rl.parent), "--gif", "--out", str(tmp_path / "r")])
+    assert e.value.code == 2 and len(_err_lines(capsys)) == 1
+    wide = tmp_path / "wide"
+    shutil.copytree(bc_run, wide)
+    path = wide / "checkpoints" / "config.json"
+    saved = json.loads(path.read_text())
+    saved["config"]["network"]["width"] = 3
+    path.write_text(json.dumps(saved))
+    gone = tmp_path / "gone"
+    shutil.copytree(bc_run, gone)
+    (step,) = [p for p in (gone / "checkpoints").iterdir() if p.is_dir()]
+    shutil.rmtree(step / checkpoints.STATE_DIR)
+    # A Transporter run's config still goes to the Transporter's loader (no weights saved yet).
+    empty = _write_bc_config(tmp_path / "tr", "transporter", CLEAN)
+    for run, message in ((wide, "different network/optimizer"), (gone, "cannot restore"),
+                         (empty, "no complete checkpoint")):
+        assert evaluate.main(args + [str(run)]) == 1
+        (err,) = _err_lines(capsys)
+        assert message in err
+
+
+def test_render_draws_an_episode_of_a_romannet_bc_run(small, bc_run, tmp_path, monkeypatch,
+                                                      capsys):
+    """``experiments.render --checkpoint <romannet-bc run> --gif``: the frames show the saved
+    nets' greedy pick&place (a stub env whose episode ends after one step: its compile would
+    take minutes here)."""
+    from experiments import render
+    from hclm_jax.env import env as env_lib
+
+    cfg, state = small
+    obs = _one_obs()
+
+    class EpisodeState(NamedTuple):
+        obs: Obs
+        done: jax.Array
+        success: jax.Array
+
+    class OneStepEnv:
+        def __init__(self, task, *a):
+            self.task = task
+
+        def reset(self, key):
+            return EpisodeState(obs, jnp.zeros((), bool), jnp.zeros((), bool))
+
+        def step(self, s, action):
+            return s._replace(done=jnp.ones((), bool), success=action.primitive == PICK_PLACE)
+
+    monkeypatch.setattr(env_lib, "Env", OneStepEnv)
+    drawn = []
+    real_annotate = render.annotate
+    monkeypatch.setattr(render, "annotate",
+                        lambda im, a, **kw: drawn.append(a) or real_annotate(im, a, **kw))
+    render.main(["--checkpoint", str(bc_run), "--gif", "--out", str(tmp_path / "r")])
+    (action,) = drawn
+    x = romannet_option.view(workspace.network_input(obs.rgb, obs.height), cfg.obs_stride)
+    p0, _, rot = romannet_bc.greedy_pick_place(state.params, x, cfg.algo)
+    np.testing.assert_array_equal(action.p0, romannet_option.env_pixel(p0, cfg.obs_stride))
+    assert int(action.primitive) == PICK_PLACE and int(action.rot) == int(rot)
+    gifs = list((tmp_path / "r").glob(f"{CLEAN}_*_policy.gif"))
+    assert len(gifs) == 1 and "(1 steps, success)" in capsys.readouterr().out
+
+
+def test_report_lists_romannet_bc_runs_as_their_own_bc_rows(tmp_path):
+    """romannet-bc results.json (as ``bc_train.run_experiment`` writes them): at paper scale a
+    row of the BC table named by its method with its preset and CLIP label, beside a
+    two-stream run's; at CPU scale only in the table below paper scale."""
+    from experiments import report
+
+    for name, method, preset, scale, rate in (("rb", "romannet-bc", "default", "paper", 0.55),
+                                              ("ts", "two-stream", "default", "paper", 0.9),
+                                              ("rb-cpu", "romannet-bc", "cpu", "cpu", 0.25)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({
+            "task": CLEAN, "method": method, "preset": preset, "scale": scale,
+            "test_success_rate": rate, "test_mean_episode_length": 1.5, "test_episodes": 100,
+            "clip_weights_used": False, "device": "cpu"}))
+    text = report.render(report.collect_runs([tmp_path]), [])
+    paper, below = text.split("## Runs below paper scale")
+    bc = [line for line in paper.split("## Pick&place options by BC")[1].splitlines()
+          if line.startswith(f"| {CLEAN} |")]
+    assert len(bc) == 2
+    (rb,) = [line for line in bc if line.startswith(f"| {CLEAN} | romannet-bc |")]
+    assert "| 100 | 55 |" in rb and "preset default, CLIP no" in rb and "/rb/" in rb
+    assert any(line.startswith(f"| {CLEAN} | two-stream | 100 | 90 |") for line in bc)
+    assert "rb-cpu" not in paper
+    (cpu,) = [line for line in below.splitlines() if "rb-cpu" in line]
+    assert cpu.startswith(f"| {CLEAN} | romannet-bc | cpu | - | no | 25 | 1.50 |")
+
+
+@pytest.mark.slow
+def test_evaluate_romannet_bc_end_to_end(bc_run, tmp_path):
+    """The CLI in a fresh process on the real env: one Pick&Place+Random push episode of the
+    romannet-bc run on the cluttered task (the env's compile: about 7 min on the shared 2-core
+    CPU)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "ev.json"
+    ev = subprocess.run([sys.executable, "-m", "experiments.evaluate", "--task", CLUTTERED,
+                         "--checkpoint", str(bc_run), "--episodes", "1", "--policy",
+                         "pp-random-push", "--out", str(out)], capture_output=True, text=True,
+                        timeout=1500, cwd=Path(__file__).parents[1])
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    d = json.loads(out.read_text())
+    assert d["method"] == "romannet-bc" and d["episodes"] == 1 and d["preset"] == "small"
+    assert d["clip_weights_used"] is False and 1 <= d["mean_length"] <= 8

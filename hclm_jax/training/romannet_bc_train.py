@@ -10,6 +10,8 @@ env's 36 place bins, and the same loop, validation, checkpoints, test and ``resu
 the Transporter runs (``bc_train.make_train`` / ``run_experiment`` with ``learner(config)``).
 The nets are RoManNet's (``romannet_bc``: independent pick and place GR-ConvNets over rotated,
 padded RGB-D views); the trained option is ``romannet_option.GRConvNetAgent``.
+``load_bc_agent`` loads the option of a BC run of any method (``experiments.evaluate`` and
+``render``).
 
 Labels: a demo's heightmap pixels map to the nearest pixel of the nets' view
 (``romannet_option.view_pixel``; the view is the heightmap subsampled by ``obs_stride``), its
@@ -38,6 +40,7 @@ from hclm_jax.training.bc_update import preprocess, sample_batch
 from hclm_jax.training.presets import PRESETS
 
 METHOD = "romannet-bc"
+BC_METHODS = bc_config.METHODS + (METHOD,)  # every method whose run is a BC pick&place option
 # ``cpu`` preset: the view of RoManNet's ``cpu`` preset (romannet_train: stride 4, width 8) and
 # the two-stream BC run's schedule (bc_config: 10 demos, Adam 1e-3, batch 1, 1500 updates).
 CPU_OBS_STRIDE = 4
@@ -233,6 +236,32 @@ def load_agent(checkpoint: str | os.PathLike, step: int | str = "best"
     target = jax.eval_shape(functools.partial(init_state, config), jax.random.key(0))
     state, meta = ckpt.restore(target, step)
     return agent(config, state), config, int(meta["step"])
+
+
+def load_bc_agent(checkpoint: str | os.PathLike, step: int | str = "best"):
+    """(agent, config, step) of the greedy pick&place option of a BC run of any method
+    (``BC_METHODS``): a ``romannet-bc`` run as ``load_agent`` (``GRConvNetAgent``,
+    ``RoManNetBCConfig``), a Transporter / two-stream run as ``bc_train.load_agent``
+    (``TransporterAgent``, ``TrainConfig``). Both agents have ``rollout_policy``
+    (``policy(variables, key, state)``), ``variables`` and ``policy(key, state)``; both configs
+    ``method``, ``task`` and ``preset``. What ``experiments.evaluate`` and ``render`` load.
+
+    Raises:
+      checkpoints.CheckpointError: no checkpoint, or a corrupt one.
+      ValueError: a checkpoint of a run that is not a BC option (e.g. ``--method romannet``).
+    """
+    saved = checkpoints.load_config(checkpoint)
+    method = saved.get("method") if isinstance(saved, dict) else None
+    if method == METHOD:
+        return load_agent(checkpoint, step)
+    if method is None and isinstance(saved, dict) and {"algo", "num_envs"} <= set(saved):
+        from hclm_jax.training import romannet_train  # its checkpoint config has no method
+
+        method = romannet_train.METHOD
+    if method is not None and method not in bc_config.METHODS:
+        raise ValueError(f"{checkpoint} is a {method!r} run, not a pick&place option trained by "
+                         f"BC (a run of --method {', '.join(BC_METHODS)})")
+    return bc_train.load_agent(checkpoint, step)
 
 
 def _check(data: Mapping[str, Any]) -> None:
