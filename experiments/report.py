@@ -259,7 +259,10 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
     if paper_scale:
         lines = ["## Generalization to more grey cubes (paper Table III)", "",
                  "Success % with 6..16 grey cubes, every policy trained with 6; paper = "
-                 "cluttered-stack-block-pyramid in PyBullet; ours: task in the first column.", "",
+                 "cluttered-stack-block-pyramid in PyBullet; ours: task in the first column. "
+                 "Our clutter drop throws more cubes off the targets as the count grows "
+                 "(docs/results.md, session 12), so our columns do not measure harder clutter.",
+                 "",
                  "| task | method | source " + head, "| --- | --- | ---" + " |" + sep]
         for method, name in METHOD_NAMES.items():
             if method in PAPER_TABLE_III:
@@ -268,7 +271,9 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
     else:
         lines = ["## Generalization to more grey cubes below paper scale", "",
                  "Success % with 6..16 grey cubes, every policy trained with 6 (same test seeds "
-                 "per column); not comparable with the paper's Table III.", "",
+                 "per column); not comparable with the paper's Table III. Our clutter drop "
+                 "throws more cubes off the targets as the count grows (docs/results.md, session "
+                 "12), so these columns do not measure harder clutter.", "",
                  "| task | method | preset, option, CLIP " + head, "| --- | --- | ---" + " |" + sep]
     for (task, method, preset, option, clip), cell in sorted(groups.items()):
         cells = " | ".join(_pct(cell[n]["success"]) if n in cell else "-"

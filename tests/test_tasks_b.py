@@ -107,9 +107,10 @@ def test_clean_oracle_succeeds(name):
     print(f"{name}: oracle success {success.sum()}/{len(success)}, steps {steps.tolist()}")
     assert success.sum() >= 9, (name, success, steps, np.asarray(st.progress))
     finite = np.isfinite(np.asarray(st.pstate.data.qpos)).all(axis=1)
-    # Every world that blew up is flagged. Known defect (issue 15): on some machines one
-    # packing-boxes world of the ten blows up after its episode (9/10 solved, seen at 32ad039
-    # too, so it depends on the CPU XLA compiles for, not on later code); allow one, flagged.
+    # Every world that blew up is flagged. Issue 15: at a 5 ms step one packing-boxes world of
+    # the ten blew up after its episode on some machines (9/10 solved); at its 2.5 ms step
+    # (session 12) all ten solved and ended finite here, and 1024 fuzzed primitives of both
+    # versions never blew up. The allowance of one flagged world stays until CI machines agree.
     assert (finite | np.asarray(st.info["physics_failed"])).all(), (name, finite)
     assert (~finite).sum() <= (1 if name == "packing-boxes" else 0), (name, finite)
 

@@ -11,9 +11,13 @@ assigned round-robin to the targets that are in the workspace (parked targets ge
 placed at the target's xy plus Gaussian noise (std ``spread``, clipped to 2 std). Its centre
 starts ``drop_height`` above the target's top, or ``spacing`` above the highest earlier cube
 whose footprint could overlap its own (xy distance < 4 sqrt(2) cm), whichever is higher. So
-cubes never start interpenetrating, and cubes over one target form a column that falls as a
-train: every cube hits the one below at about the speed of the first impact, however tall the
-column (a column of 16 does not hit at the speed of a 0.7 m fall).
+cubes never start interpenetrating, and cubes over one target start as a column. Measured
+(session 12, cluttered-place-red-in-green, 50 test seeds): a tall column topples rather than
+landing as a stack; its upper cubes fall far, scatter and knock cubes off the target, so more
+cubes leave the target LESS covered (red block visible 55 % with 6 cubes, 83 % with 16; the
+oracle's pick clear in 44 % and 86 % of scenes; 0.4 and 3.3 cubes thrown out of the
+workspace). The clutter therefore does not grow with ``n_additional`` (docs/results.md,
+"Why Pick&Place-only gains from more grey cubes").
 
 Shared helpers (used by the task modules of both developers): layout writing
 (``place_objects``), angle differences with a symmetry, the oracle's pick pixel (Ravens: the
