@@ -410,6 +410,12 @@ def main(argv=None):
            "scene.solver_iterations=6; after --timestep), and for --what oracle task.* (each "
            "task's config, e.g. task.clutter.n_additional=8); not for --what train")
     args = p.parse_args(argv)
+    try:  # several processes (JAX_COORDINATOR_ADDRESS etc.): before any other JAX work
+        from hclm_jax import sharding
+
+        sharding.maybe_initialize_distributed()
+    except ValueError as e:
+        p.error(str(e))
     if args.what in ("train", "devices") and (args.settings or args.list_settings):
         p.error(f"--set and --list-settings apply to --what env and oracle; --what {args.what} "
                 "benchmarks the presets' configs")

@@ -3,7 +3,7 @@
     python -m experiments.train --task block-insertion --method transporter|two-stream|romannet-bc
         [--demos N] [--steps S] [--batch-size B] [--run-dir DIR] [--data-dir DIR]
         [--preset small|cpu|default] [--clip-weights FILE] [--test-episodes N] [--resume]
-        [--time-budget MINUTES]
+        [--time-budget MINUTES] [--seeds 0,1,2]
     python -m experiments.train --task cluttered-block-insertion
         [--method hclm|romannet-demo|romannet-demo-two-stream]
         [--ablation no-hierarchy|no-tsus|no-seq|alternating] [--options bc|oracle]
@@ -74,6 +74,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--test-episodes", type=non_negative_int, default=None, help="test episodes (default 100)")
     p.add_argument("--rollout-batch-size", type=positive_int, default=None, help="episodes run at once")
     p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
+    p.add_argument("--seeds", default=None, metavar="S,S,...",
+                   help="--method transporter or two-stream: train these seeds in one run "
+                        "(independent weights, optimizer states and batches, one vmapped update; "
+                        "each validated and tested on the same episodes); results.json reports "
+                        "each seed and the mean and std (default: the one --seed)")
     p.add_argument("--learning-rate", type=positive_float, default=None,
                    help="Adam step size of BC (bc.learning_rate) or of DLAN (hrl.learning_rate), "
                         "SGD step size of RoManNet (algo.learning_rate); "
@@ -136,6 +141,18 @@ def parse_args(argv=None) -> argparse.Namespace:
                 "--demos or --steps")
     if args.method in HRL_METHODS + RL_METHODS and not args.task.startswith(tasks.CLUTTERED_PREFIX):
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
+    args.seed_list = None
+    if args.seeds is not None:
+        if args.method not in ("transporter", "two-stream"):
+            p.error("--seeds applies to --method transporter or two-stream only")
+        if args.seed is not None:
+            p.error("give --seed or --seeds, not both")
+        try:
+            args.seed_list = tuple(int(v) for v in args.seeds.split(","))
+        except ValueError:
+            p.error(f"--seeds must be comma-separated non-negative ints, got {args.seeds!r}")
+        if any(v < 0 for v in args.seed_list) or len(set(args.seed_list)) != len(args.seed_list):
+            p.error(f"--seeds must be distinct non-negative ints, got {args.seeds!r}")
     _check_settings(p, args)
     if args.option_checkpoint is not None:
         _check_option_checkpoint(p, args)
@@ -196,6 +213,11 @@ def _bc_config(args):
                      eval_episodes=args.eval_episodes, test_episodes=args.test_episodes,
                      rollout_batch_size=args.rollout_batch_size, seed=args.seed,
                      eval_every=args.eval_every, time_budget_s=_budget_s(args))
+    seeds = getattr(args, "seed_list", None)
+    if seeds and len(seeds) == 1:  # one seed: the one-seed run of it
+        overrides["seed"] = seeds[0]
+    elif seeds:
+        overrides["seeds"] = seeds
     cfg = bc_train.preset_config(args.preset, args.task, args.method, args.clip_weights, **overrides)
     if args.learning_rate is not None:
         cfg = dataclasses.replace(cfg, bc=dataclasses.replace(cfg.bc, learning_rate=args.learning_rate))
@@ -271,6 +293,9 @@ def run_bc(args) -> int:
                                               "best_step", "steps_done", "stopped_by_time_budget",
                                               "clip_weights_used", "device",
                                               "wall_time_s")}, indent=1))
+    if "per_seed" in results:
+        print(json.dumps({k: results[k] for k in ("seeds", "test_success_rate_mean",
+                                                  "test_success_rate_std")}, indent=1))
     print(f"wrote {run_dir / 'results.json'}")
     print(results["summary"])
     return 0
@@ -346,8 +371,13 @@ def stopped_message(args, argv, signal_name: str) -> str:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
-    from hclm_jax import runtime
+    from hclm_jax import runtime, sharding
 
+    try:  # several processes (JAX_COORDINATOR_ADDRESS etc.): before any other JAX work
+        sharding.maybe_initialize_distributed()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     runtime.enable_compilation_cache()
     from hclm_jax.training import checkpoints, demos, interrupts
 

@@ -47,6 +47,11 @@ class TrainConfig:
       test_episodes: test episodes (test seeds) of the final test. Paper: 100.
       rollout_batch_size: episodes run at once in validation and test.
       seed: seed of parameter init, batch sampling and augmentation.
+      seeds: several seeds trained in one run (ours; issue 16 item 2): each seed's parameters,
+        optimizer state and sampling keys are those of a run with ``seed`` = that seed, held
+        along a leading seed axis and updated by one vmapped update; every seed is validated
+        and tested on the same episodes. Empty (default): the one ``seed``. Overrides ``seed``
+        when given; at least two distinct seeds.
       time_budget_s: wall-clock seconds of training (this process, compilation included) after
         which the run validates, checkpoints and stops early, before ``steps``; the test still
         runs. 0 (default) = no budget. Ours, for fixed-length GPU sessions.
@@ -73,6 +78,7 @@ class TrainConfig:
     test_episodes: int = 100
     rollout_batch_size: int = 50
     seed: int = 0
+    seeds: tuple[int, ...] = ()
     time_budget_s: float = 0.0
     scan_chunks: bool = False
     preset: str = "custom"
@@ -87,12 +93,24 @@ class TrainConfig:
         check.require(self, "network.backbone", self.network.backbone == want,
                       f"{want!r} for method {self.method!r}", self.network.backbone)
         check_schedule(self)
+        seeds = self.seeds
+        check.require(self, "seeds", isinstance(seeds, tuple) and (not seeds or (
+            len(seeds) >= 2 and len(set(seeds)) == len(seeds)
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds))),
+            "a tuple of two or more distinct non-negative ints, or () for the one seed", seeds)
+
+    @property
+    def run_seeds(self) -> tuple[int, ...]:
+        """The seeds this run trains: ``seeds``, or ``(seed,)``."""
+        return self.seeds or (self.seed,)
 
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed or evaluated: everything that
         defines the networks, the optimizer and the data (not the step budget or eval sizes),
         and the preset's name (so that an evaluation of the checkpoint can label its result)."""
         keep = ("task", "method", "network", "bc", "n_demos", "batch_size", "seed", "preset")
+        if self.seeds:  # only then: single-seed checkpoints keep their config.json
+            keep += ("seeds",)
         return {k: checkpoints.to_jsonable(getattr(self, k)) for k in keep}
 
 

@@ -58,15 +58,16 @@ from hclm_jax.training.bc_policy import (
     TransporterAgent, greedy_actions, load_agent, params_policy)
 from hclm_jax.training.bc_update import (
     NetState, Networks, TrainState, abstract_train_state, default_init, init_train_state,
-    make_chunk_fn, make_networks, preprocess, sample_batch, sampled_update, train_chunk,
-    update_step)
+    make_chunk_fn, make_networks, preprocess, sample_batch, sampled_update, seed_slice,
+    stack_seeds, train_chunk, update_step)
 
 __all__ = [  # the re-exported names above, and this module's own
     "PickNet", "PlaceNet", "BEST_METRIC", "CPU_LEARNING_RATE", "CPU_WIDTH", "METHODS", "TRANSITION_KEYS", "TrainConfig",
     "config_from_checkpoint", "network_config", "preset_config", "TransporterAgent",
     "greedy_actions", "load_agent", "params_policy", "NetState", "Networks", "TrainState",
     "abstract_train_state", "default_init", "init_train_state", "make_chunk_fn", "make_networks",
-    "preprocess", "sample_batch", "sampled_update", "train_chunk", "update_step",
+    "preprocess", "sample_batch", "sampled_update", "seed_slice", "stack_seeds", "train_chunk",
+    "update_step", "seed_keys", "seed_results",
     "transitions_from_dataset", "check_transitions", "device_data", "Evaluator",
     "make_env_evaluator", "summarize_episodes", "TrainResult", "Learner", "transporter_learner",
     "make_train",
@@ -168,6 +169,10 @@ class Learner:
       agent: ``agent(state) -> agent`` with ``rollout_policy`` and ``variables`` (what
         ``make_env_evaluator`` runs).
       load: ``load(checkpoint, step) -> (agent, step)`` from a checkpoint of this learner.
+      n_seeds: 0 for one seed; S > 0 for a seed-stacked learner (``TrainConfig.seeds``): ``init``
+        takes S keys, states and ``chunk``'s key and metrics have a leading seed axis [S],
+        ``agent`` takes one seed's state (``bc_update.seed_slice``) and ``load`` returns a list
+        of S agents.
     """
 
     check: Callable[[Mapping[str, Any]], None]
@@ -176,12 +181,15 @@ class Learner:
     chunk: Callable
     agent: Callable[[Any], Any]
     load: Callable
+    n_seeds: int = 0
 
 
 def transporter_learner(config: TrainConfig, init_fn: Callable | None = None) -> Learner:
     """``Learner`` of the pick and place nets of ``config.network`` (Transporter or two-stream);
     ``init_fn``: ``init_train_state``'s network initialiser."""
     nets = make_networks(config.network, config.bc.learning_rate)
+    if config.seeds:
+        return _seeds_learner(config, nets, init_fn)
 
     def load(checkpoint, step):
         agent, _, step = load_agent(checkpoint, step)
@@ -193,6 +201,58 @@ def transporter_learner(config: TrainConfig, init_fn: Callable | None = None) ->
                    chunk=make_chunk_fn(nets, config),
                    agent=lambda state: TransporterAgent.from_state(config.network, state),
                    load=load)
+
+
+def _seeds_learner(config: TrainConfig, nets: Networks, init_fn: Callable | None) -> Learner:
+    """The seed-stacked ``Learner`` of ``config.seeds`` (``Learner.n_seeds``)."""
+    n = len(config.seeds)
+
+    def init(keys):  # each seed initialised as its own run is, then stacked
+        return stack_seeds([init_train_state(nets, keys[i], init_fn=init_fn) for i in range(n)])
+
+    def abstract():
+        return jax.tree.map(lambda a: jax.ShapeDtypeStruct((n, *a.shape), a.dtype),
+                            abstract_train_state(nets))
+
+    def agent(state):
+        return TransporterAgent.from_state(config.network, state)
+
+    def load(checkpoint, step):
+        ckpt = checkpoints.CheckpointManager(checkpoints.checkpoint_root(checkpoint), None,
+                                             metric=BEST_METRIC)
+        state, meta = ckpt.restore(abstract(), step)
+        return [agent(seed_slice(state, i)) for i in range(n)], int(meta["step"])
+
+    return Learner(check=lambda data: check_transitions(data, config.network), init=init,
+                   abstract=abstract, chunk=make_chunk_fn(nets, config, n_seeds=n),
+                   agent=agent, load=load, n_seeds=n)
+
+
+def _step_of(state) -> int:
+    """The update count of a train state (one seed's, or the first seed's of a stacked one:
+    all seeds update together)."""
+    return int(np.asarray(state.step).reshape(-1)[0])
+
+
+def seed_keys(config: TrainConfig) -> jax.Array:
+    """The run key of ``config``: ``PRNGKey(seed)``, or with ``seeds`` the stacked [S, 2]
+    ``PRNGKey`` of each seed (each what a one-seed run of that seed starts from)."""
+    if not config.seeds:
+        return jax.random.PRNGKey(config.seed)
+    return jnp.stack([jax.random.PRNGKey(s) for s in config.seeds])
+
+
+def _seed_records(prefix: str, per_seed: list[Mapping[str, Any]], seeds) -> dict:
+    """Flat record of per-seed metric dicts: ``prefix/NAME`` the mean over seeds,
+    ``prefix/NAME_std`` the standard deviation (ddof 0) and ``prefix/seed_S/NAME`` each seed."""
+    out = {}
+    for name in per_seed[0]:
+        values = [float(m[name]) for m in per_seed]
+        out[f"{prefix}/{name}"] = float(np.mean(values))
+        out[f"{prefix}/{name}_std"] = float(np.std(values))
+        for s, v in zip(seeds, values):
+            out[f"{prefix}/seed_{s}/{name}"] = v
+    return out
 
 
 @dataclasses.dataclass
@@ -235,8 +295,19 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
     val_seeds = (seeds_lib.validation_seeds(config.eval_episodes) if validation_seeds is None
                  else np.asarray(validation_seeds))
 
+    n_seeds = learner.n_seeds
+    run_seeds = config.run_seeds
+
     def train(key: jax.Array) -> TrainResult:
-        k_init, k_train = jax.random.split(key)
+        """``key``: the run key; for a seed-stacked learner one key per seed [S] (raw: [S, 2],
+        ``seed_keys``)."""
+        if n_seeds:
+            if len(key) != n_seeds:
+                raise ValueError(f"{len(key)} run keys for {n_seeds} seeds")
+            ks = jax.vmap(jax.random.split)(key)
+            k_init, k_train = ks[:, 0], ks[:, 1]
+        else:
+            k_init, k_train = jax.random.split(key)
         ckpt = checkpoints.CheckpointManager(run_dir / "checkpoints", config.checkpoint_config(),
                                              metric=BEST_METRIC)
         latest = ckpt.latest_step()
@@ -247,10 +318,10 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                 "(--resume) to continue, or choose another run directory")
         if latest is not None:
             state, _ = ckpt.restore(learner.abstract(), "latest")
-            resumed_from = int(state.step)
+            resumed_from = _step_of(state)
         else:
             state = learner.init(k_init)
-        step = int(state.step)
+        step = _step_of(state)
         metrics_lib.rewind(run_dir, step)  # records a killed run wrote after its checkpoint
         writer = metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir))
         # One copy per device of the state and the demos; each update's samples are split over
@@ -266,15 +337,21 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
         while step < config.steps:
             interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
             t0 = time.perf_counter()
-            state, m = chunk(state, dev_data, jax.random.fold_in(k_train, step))
-            m = jax.device_get(m)
+            k_chunk = (jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_train, step) if n_seeds
+                       else jax.random.fold_in(k_train, step))
+            state, m = chunk(state, dev_data, k_chunk)
+            m = sharding.to_host(m)
+            per_seed = [{k: v[i] for k, v in m.items()} for i in range(n_seeds)]
+            if n_seeds:
+                m = {k: float(np.mean(v)) for k, v in m.items()}
             dt = time.perf_counter() - t0
             step += config.log_every
             say(f"BC step {step}/{config.steps}: loss pick {m['loss_pick']:.3f} place "
                 f"{m['loss_place']:.3f}, acc pick {m['acc_pick']:.2f} place {m['acc_place']:.2f} "
                 f"({config.log_every / dt:.2f} updates/s)")
             bar.update(config.log_every)
-            record = metrics_lib.flatten("train", m)
+            record = (_seed_records("train", per_seed, run_seeds) if n_seeds
+                      else metrics_lib.flatten("train", m))
             record["train/steps_per_s"] = config.log_every / dt
             record["train/samples_per_s"] = config.log_every * config.batch_size / dt
             bar.set_postfix(loss_pick=f"{m['loss_pick']:.3f}", loss_place=f"{m['loss_place']:.3f}")
@@ -285,8 +362,14 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
                 if evaluate_fn is not None and config.eval_episodes > 0:
                     t1 = time.perf_counter()
                     say(f"BC step {step}: validating on {len(val_seeds)} episodes")
-                    ev = evaluate_fn(learner.agent(state), val_seeds)
-                    record.update(metrics_lib.flatten("eval", ev))
+                    if n_seeds:  # each seed on the same episodes; ranked by the mean
+                        evs = [evaluate_fn(learner.agent(seed_slice(state, i)), val_seeds)
+                               for i in range(n_seeds)]
+                        record.update(_seed_records("eval", evs, run_seeds))
+                        ev = {k: record[f"eval/{k}"] for k in ("success_rate", "mean_length")}
+                    else:
+                        ev = evaluate_fn(learner.agent(state), val_seeds)
+                        record.update(metrics_lib.flatten("eval", ev))
                     record["eval/wall_s"] = time.perf_counter() - t1
                     say(f"BC step {step}: validation success {ev['success_rate']:.2f}, mean "
                         f"length {ev['mean_length']:.2f} ({record['eval/wall_s']:.0f} s)")
@@ -295,7 +378,7 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
             writer.write(step, record)
             if checkpoint:
                 ckpt.save(step, state, {k: v for k, v in record.items() if k.startswith("eval/")})
-            if "eval/success_rate" in record:
+            if "eval/success_rate" in record and sharding.is_main_process():
                 curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
                                                      f"({config.preset} preset)")
             if out_of_time:
@@ -351,6 +434,27 @@ def summary_sentence(config: TrainConfig, test: dict, untrained: dict | None,
     return text + "."
 
 
+def seed_results(seeds, tests: list[dict], untrained: list[dict] | None = None) -> dict:
+    """The several-seed fields of a BC ``results.json``: ``seeds``, ``per_seed`` (each seed's
+    test success rate and mean length, and its untrained networks' if measured) and the
+    standard deviations over seeds (ddof 0) beside the means that the one-seed fields hold."""
+    rows = []
+    for i, (s, t) in enumerate(zip(seeds, tests)):
+        row = {"seed": int(s), "test_success_rate": t["success_rate"],
+               "test_mean_episode_length": t["mean_length"]}
+        if untrained is not None:
+            row["untrained_test_success_rate"] = untrained[i]["success_rate"]
+            row["untrained_test_mean_episode_length"] = untrained[i]["mean_length"]
+        rows.append(row)
+    out = {"seeds": [int(s) for s in seeds], "per_seed": rows}
+    for name in ("test_success_rate", "test_mean_episode_length") + (
+            ("untrained_test_success_rate",) if untrained is not None else ()):
+        values = [r[name] for r in rows]
+        out[f"{name}_mean"] = float(np.mean(values))
+        out[f"{name}_std"] = float(np.std(values))
+    return out
+
+
 def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path: str | os.PathLike,
                    resume: bool = False, progress: bool = True,
                    evaluator_factory: Callable[[str, int], Evaluator] = make_env_evaluator,
@@ -374,29 +478,48 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     learner = transporter_learner(config) if learner is None else learner
     train = make_train(config, data, run_dir, evaluate_fn=evaluate, resume=resume,
                        progress=progress, learner=learner)
-    result = train(jax.random.PRNGKey(config.seed))
-    agent, best_step = learner.load(result.checkpoint_dir, "best")
+    n_seeds = learner.n_seeds
+    run_keys = seed_keys(config) if n_seeds else jax.random.PRNGKey(config.seed)
+    result = train(run_keys)
+    agents, best_step = learner.load(result.checkpoint_dir, "best")
+    agents = agents if n_seeds else [agents]
     test = (seeds_lib.test_seeds(config.test_episodes) if test_seeds is None
             else np.asarray(test_seeds))
     t1 = time.perf_counter()
     metrics_lib.status(f"testing the best checkpoint (step {best_step}) on {len(test)} test "
-                       "episodes")
-    test_out = evaluate(agent, test) if len(test) else summarize_episodes([], [])
+                       f"episodes" + (f", each of {n_seeds} seeds" if n_seeds else ""))
+    tests = [evaluate(a, test) if len(test) else summarize_episodes([], []) for a in agents]
+    test_out = tests[0]
+    if n_seeds:  # the mean over seeds under the one-seed names; each seed beside it
+        seed_record = _seed_records("test", tests, config.seeds)
+        test_out = {**test_out, **{k: seed_record[f"test/{k}"]
+                                   for k in ("success_rate", "mean_length")}}
     test_wall = time.perf_counter() - t1
     metrics_lib.status(f"test: success {test_out['success_rate']:.2f}, mean length "
                        f"{test_out['mean_length']:.2f} over {test_out['episodes']} episodes "
                        f"({test_wall:.0f} s)")
-    record = {**metrics_lib.flatten("test", test_out), "test/wall_s": test_wall}
-    untrained = None
+    record = {**(seed_record if n_seeds else metrics_lib.flatten("test", test_out)),
+              "test/wall_s": test_wall}
+    untrained = untrained_runs = None
     if config.compare_untrained and len(test):
         metrics_lib.status(f"running the untrained networks on the same {len(test)} test episodes")
-        k_init, _ = jax.random.split(jax.random.PRNGKey(config.seed))  # ``make_train``'s init key
-        untrained = evaluate(learner.agent(learner.init(k_init)), test)
-        record.update(metrics_lib.flatten("test_untrained", untrained))
+        if n_seeds:  # ``make_train``'s init keys
+            init_state = learner.init(jax.vmap(jax.random.split)(run_keys)[:, 0])
+            untrained_runs = [evaluate(learner.agent(seed_slice(init_state, i)), test)
+                              for i in range(n_seeds)]
+            u_record = _seed_records("test_untrained", untrained_runs, config.seeds)
+            untrained = {**untrained_runs[0], **{k: u_record[f"test_untrained/{k}"]
+                                                 for k in ("success_rate", "mean_length")}}
+            record.update(u_record)
+        else:
+            k_init, _ = jax.random.split(run_keys)  # ``make_train``'s init key
+            untrained = evaluate(learner.agent(learner.init(k_init)), test)
+            record.update(metrics_lib.flatten("test_untrained", untrained))
     metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir)).write(
         result.steps_done, record)
-    curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
-                                         f"({config.preset} preset)")
+    if sharding.is_main_process():  # one writer of files (hclm_jax.sharding)
+        curves.write_learning_curve(run_dir, f"BC {config.method} on {config.task} "
+                                             f"({config.preset} preset)")
     use_clip = config.method == "two-stream" and config.network.two_stream.use_clip
     results = {
         "task": config.task, "method": config.method, "preset": config.preset,
@@ -419,6 +542,12 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     if untrained is not None:
         results["untrained_test_success_rate"] = untrained["success_rate"]
         results["untrained_test_mean_episode_length"] = untrained["mean_length"]
+    if n_seeds:
+        results.update(seed_results(config.seeds, tests, untrained_runs))
+        results["summary"] += (f" Over {n_seeds} seeds ({', '.join(map(str, config.seeds))}) "
+                               f"the test success rate was "
+                               f"{results['test_success_rate']:.2f} ± "
+                               f"{results['test_success_rate_std']:.2f} (mean ± std).")
     if config.method == "two-stream" and not use_clip:
         results["note"] = ("no CLIP weights given: the RGB stream is the lighter encoder trained "
                            "from scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")

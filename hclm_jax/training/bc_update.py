@@ -3,6 +3,11 @@
 ``init_train_state`` / ``abstract_train_state``, ``update_step`` (Ravens augmentation, softmax
 cross-entropy of the one-hot demo label, Adam) and ``make_chunk_fn`` (``n`` updates on batches
 drawn from the transitions on the device). ``bc_train`` re-exports every name.
+
+Several seeds in one run (``TrainConfig.seeds``): the train states of the seeds are stacked
+along a leading seed axis [S, ...] (``stack_seeds``; ``seed_slice`` takes one back) and
+``make_chunk_fn(..., n_seeds=S)`` vmaps the update over that axis and the per-seed keys, the
+transitions shared by all seeds.
 """
 from __future__ import annotations
 
@@ -199,9 +204,24 @@ def sampled_update(nets: Networks, bc_config: bc.BCConfig, batch_size: int, stat
     return update_step(nets, bc_config, state, sample_batch(data, k_batch, batch_size), k_aug)
 
 
-def make_chunk_fn(nets: Networks, config: TrainConfig, n_steps: int | None = None):
+def stack_seeds(trees) -> Any:
+    """Per-seed pytrees of equal structure -> one pytree of arrays [S, ...]."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def seed_slice(tree: Any, i: int) -> Any:
+    """Seed ``i`` of a seed-stacked pytree [S, ...]."""
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def make_chunk_fn(nets: Networks, config: TrainConfig, n_steps: int | None = None,
+                  n_seeds: int = 0):
     """``(state, data, key) -> (state, mean metrics)`` of ``n_steps`` (``log_every``) updates;
     the input state's buffers are donated.
+
+    ``n_seeds`` > 0: ``state`` is seed-stacked [S, ...] and ``key`` is S keys [S] (raw keys:
+    [S, 2]); each seed's updates use its key as the unstacked chunk would, the transitions are
+    shared, and the metrics are per seed [S].
 
     With ``config.scan_chunks`` the chunk is one jitted ``train_chunk`` (``lax.scan``); without
     (the default) a Python loop calls one jitted update per step with the same keys
@@ -209,17 +229,23 @@ def make_chunk_fn(nets: Networks, config: TrainConfig, n_steps: int | None = Non
     update 6.7x slower inside the scan's while loop than as its own program (0.43 s vs 2.9 s per
     update, cpu preset, 2 cores; docs/design-notes.md "cpu preset")."""
     n = config.log_every if n_steps is None else n_steps
+    # Over seeds: vmap over the state and key, not the transitions.
+    per_seed = (lambda f: jax.vmap(f, in_axes=(0, None, 0))) if n_seeds else (lambda f: f)
     if config.scan_chunks:
-        return jax.jit(functools.partial(train_chunk, nets, config.bc, config.batch_size, n),
-                       donate_argnums=(0,))
-    one = jax.jit(functools.partial(sampled_update, nets, config.bc, config.batch_size),
+        return jax.jit(per_seed(functools.partial(train_chunk, nets, config.bc,
+                                                  config.batch_size, n)), donate_argnums=(0,))
+    one = jax.jit(per_seed(functools.partial(sampled_update, nets, config.bc, config.batch_size)),
                   donate_argnums=(0,))
 
     def chunk(state, data, key):
         ms = []
-        for k in jax.random.split(key, n):
+        if n_seeds:  # [n, S] keys: step i updates every seed with its own i-th key
+            keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, n))(key), 0, 1)
+        else:
+            keys = jax.random.split(key, n)
+        for k in keys:
             state, m = one(state, data, k)
             ms.append(m)
-        return state, jax.tree_util.tree_map(lambda *v: jnp.mean(jnp.stack(v)), *ms)
+        return state, jax.tree_util.tree_map(lambda *v: jnp.mean(jnp.stack(v), axis=0), *ms)
 
     return chunk

@@ -26,6 +26,12 @@ Restoring needs a target pytree (arrays or ``jax.ShapeDtypeStruct``) of the same
 (optax state NamedTuples included) and bit-identical leaves. The ``resume`` item may hold
 zero-size arrays (an MJX state does), which orbax refuses to write: they are left out and
 rebuilt as zeros from the target.
+
+Several processes (``hclm_jax.sharding``, issue 16 item 3): every process calls ``save`` (orbax
+coordinates the write of the one copy); the JSON files (``write_json``: config, meta, results)
+are written, and old steps removed, by process 0 only, and the processes wait for each other
+after each of these so that none reads a directory another is still changing. The checkpoint
+directory must be one shared path of every host.
 """
 from __future__ import annotations
 
@@ -44,6 +50,8 @@ from typing import Any
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+from hclm_jax import sharding
 
 FORMAT_VERSION = 1
 CONFIG_FILE = "config.json"
@@ -128,7 +136,10 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     """Write ``to_jsonable(obj)`` to ``path`` atomically (a temporary file, then a rename), so a
-    run killed mid-write leaves the old file or the new one, never half of one."""
+    run killed mid-write leaves the old file or the new one, never half of one. With several
+    processes only process 0 writes (``sharding.is_main_process``)."""
+    if not sharding.is_main_process():
+        return
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(to_jsonable(obj), indent=2, sort_keys=True))
@@ -259,6 +270,7 @@ class CheckpointManager:
             else:
                 self.root.mkdir(parents=True, exist_ok=True)
                 write_json(cfg_path, {"format_version": FORMAT_VERSION, "config": self.config})
+            sharding.sync("checkpoints-config")
         self._checkpointer = ocp.StandardCheckpointer()
 
     # queries
@@ -300,10 +312,11 @@ class CheckpointManager:
         path = _step_dir(self.root, step)
         if (path / META_FILE).exists():
             raise CheckpointError(f"checkpoint {path} already exists; not overwriting it")
-        state = jax.device_get(state)
-        resume = None if resume is None else _nonempty_leaves(jax.device_get(resume))
-        if path.exists():
+        state = sharding.to_host(state)
+        resume = None if resume is None else _nonempty_leaves(sharding.to_host(resume))
+        if path.exists() and sharding.is_main_process():
             shutil.rmtree(path)
+        sharding.sync(f"checkpoints-clear-{step}")
         try:
             self._checkpointer.save(path / STATE_DIR, state)
             if resume is not None:
@@ -314,7 +327,9 @@ class CheckpointManager:
         write_json(path / META_FILE, {
             "format_version": FORMAT_VERSION, "step": step,
             "metrics": to_jsonable(dict(metrics or {})), "wall_time": time.time()})
-        self._prune()
+        if sharding.is_main_process():
+            self._prune()
+        sharding.sync(f"checkpoints-saved-{step}")
         return path
 
     def _prune(self) -> None:

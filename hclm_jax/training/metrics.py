@@ -47,11 +47,20 @@ def flatten(prefix: str, values: Mapping[str, Any]) -> dict:
     return out
 
 
+def _writes_files() -> bool:
+    """Whether this process writes files: process 0 (``sharding.is_main_process``; imported
+    here so that reading metrics does not start JAX)."""
+    from hclm_jax import sharding
+
+    return sharding.is_main_process()
+
+
 class MetricsWriter:
     """Appends flat metric dicts to ``run_dir/metrics.jsonl`` (resumed runs keep appending).
 
     ``wall_time`` of a record is seconds since this writer started plus ``wall_time_offset``
-    (the wall time already spent by the run before a resume).
+    (the wall time already spent by the run before a resume). With several processes only
+    process 0 writes (``sharding.is_main_process``); the others return the same records.
     """
 
     def __init__(self, run_dir: str | os.PathLike, wall_time_offset: float = 0.0):
@@ -65,8 +74,9 @@ class MetricsWriter:
     def write(self, step: int, metrics: Mapping[str, Any]) -> dict:
         record = {"step": int(step), "wall_time": round(self.wall_time(), 3)}
         record.update({k: scalar(v) for k, v in metrics.items()})
-        with open(self.path, "a") as f:
-            f.write(json.dumps(record) + "\n")
+        if _writes_files():
+            with open(self.path, "a") as f:
+                f.write(json.dumps(record) + "\n")
         return record
 
 
@@ -126,7 +136,7 @@ def rewind(run_dir: str | os.PathLike, step: int) -> int:
             # The torn last line of a write the kill cut short: dropped.
     keep = [r for r in records if r.get("step", 0) <= step
             and not any(k.startswith(TEST_PREFIXES) for k in r)]
-    if len(keep) < len(lines):
+    if len(keep) < len(lines) and _writes_files():
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text("".join(json.dumps(r) + "\n" for r in keep))
         os.replace(tmp, path)

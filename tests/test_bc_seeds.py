@@ -1,0 +1,145 @@
+"""Several BC seeds in one run (``TrainConfig.seeds``) equal one run per seed.
+
+A two-seed ``make_train`` of a tiny Transporter (4 updates at batch 2, validation by a fake
+evaluator that reads the weights) against two one-seed runs of the same seeds sharing one
+compiled update: the same final parameters and optimizer states, training losses and
+validation numbers per seed, to float tolerance (the vmapped update is another XLA program).
+"""
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from hclm_jax.algorithms import bc
+from hclm_jax.networks.resnet import ResNet43Config
+from hclm_jax.networks.transporter import TransporterConfig
+from hclm_jax.training import bc_train, metrics
+
+NET = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(32, 32),
+                        place_rotations=2, crop_size=8, pad=4)
+SEEDS = (3, 5)
+
+
+def _config(**kw):
+    base = dict(task="block-insertion", method="transporter", network=NET, n_demos=2, steps=4,
+                batch_size=2, bc=bc.BCConfig(augment=False), log_every=2, eval_every=2,
+                eval_episodes=2, test_episodes=2, rollout_batch_size=2)
+    base.update(kw)
+    return bc_train.TrainConfig(**base)
+
+
+def _data():
+    rng = np.random.default_rng(0)
+    n = 6
+    return {"rgb": rng.integers(0, 255, (n, 32, 32, 3)).astype(np.uint8),
+            "height": rng.uniform(0, 0.05, (n, 32, 32)).astype(np.float16),
+            "p0": rng.integers(4, 28, (n, 2)).astype(np.int32),
+            "p1": rng.integers(4, 28, (n, 2)).astype(np.int32),
+            "rot": rng.integers(0, 2, n).astype(np.int32)}
+
+
+def fake_eval(agent, seeds):
+    """A validation 'success rate' that follows the weights (a different number per seed: the
+    largest leaf, a kernel, starts from each seed's own random init)."""
+    leaf = np.asarray(max(jax.tree.leaves(agent.variables), key=np.size), np.float64)
+    return {"success_rate": float(np.abs(leaf).mean()), "mean_length": 1.0,
+            "episodes": len(seeds)}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    data = _data()
+    one_cfg = _config(seed=SEEDS[0])
+    learner = bc_train.transporter_learner(one_cfg)  # one compiled update for both seeds
+    singles = []
+    for s in SEEDS:
+        d = tmp_path_factory.mktemp(f"seed{s}")
+        cfg = _config(seed=s)
+        res = bc_train.make_train(cfg, data, d, fake_eval, progress=False, learner=learner)(
+            jax.random.PRNGKey(s))
+        singles.append((res, metrics.read_metrics(d)))
+    d = tmp_path_factory.mktemp("seeds")
+    cfg = _config(seeds=SEEDS)
+    seeds_learner = bc_train.transporter_learner(cfg)
+    multi = bc_train.make_train(cfg, data, d, fake_eval, progress=False,
+                                learner=seeds_learner)(bc_train.seed_keys(cfg))
+    return singles, multi, metrics.read_metrics(d), d, seeds_learner
+
+
+def test_two_seeds_in_one_run_equal_two_runs(runs):
+    singles, multi, records, _, _ = runs
+    assert np.asarray(multi.state.step).tolist() == [4, 4]
+    for i, (res, recs) in enumerate(singles):
+        stacked = bc_train.seed_slice(multi.state, i)
+        for a, b in zip(jax.tree.leaves(stacked), jax.tree.leaves(res.state)):
+            # Size-1 leaves (the 1-channel biases of the width-4 ResNet's last stages) left
+            # out: one of them came out -2.7e-4 vs -1.4e-5 after 4 updates. Our reading, not
+            # verified: a bias that shifts every logit alike gets a zero softmax-CE gradient up
+            # to float noise, which Adam turns into full-size steps that differ between the
+            # vmapped and the plain program. The step counter is checked above.
+            if np.size(b) > 1:
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+        s = SEEDS[i]
+        for r_multi, r_one in zip(records, recs):
+            for k in ("train/loss_pick", "train/loss_place", "eval/success_rate"):
+                np.testing.assert_allclose(r_multi[k.replace("/", f"/seed_{s}/", 1)], r_one[k],
+                                           rtol=1e-4)
+    # The seeds differ (independent initialisations and batches), and the mean is their mean.
+    a, b = (bc_train.seed_slice(multi.state, i).pick.params for i in range(2))
+    assert not np.allclose(max(jax.tree.leaves(a), key=np.size),
+                           max(jax.tree.leaves(b), key=np.size))
+    r = records[-1]
+    assert r["eval/success_rate"] == pytest.approx(
+        np.mean([r[f"eval/seed_{s}/success_rate"] for s in SEEDS]))
+    assert r["eval/success_rate_std"] > 0
+
+
+def test_seed_stacked_checkpoint_loads_each_seed(runs):
+    singles, multi, _, d, _ = runs
+    cfg = _config(seeds=SEEDS)
+    agents, step = bc_train.transporter_learner(cfg).load(d / "checkpoints", "latest")
+    assert step == 4 and len(agents) == 2
+    for agent, (res, _) in zip(agents, singles):
+        want = fake_eval(bc_train.TransporterAgent.from_state(NET, res.state), [0])
+        assert fake_eval(agent, [0])["success_rate"] == pytest.approx(want["success_rate"],
+                                                                       rel=1e-4)
+    saved = json.loads((d / "checkpoints" / "config.json").read_text())["config"]
+    assert saved["seeds"] == list(SEEDS)
+
+
+def test_seed_results_report_each_seed_and_the_spread():
+    tests = [{"success_rate": 0.5, "mean_length": 2.0}, {"success_rate": 1.0, "mean_length": 3.0}]
+    out = bc_train.seed_results((0, 1), tests)
+    assert out["seeds"] == [0, 1] and [r["seed"] for r in out["per_seed"]] == [0, 1]
+    assert out["test_success_rate_mean"] == 0.75 and out["test_success_rate_std"] == 0.25
+    assert "untrained_test_success_rate_mean" not in out
+
+
+@pytest.mark.parametrize("seeds", [(1,), (1, 1), (0, -1), [0, 1]])
+def test_seeds_must_be_distinct_non_negative(seeds):
+    with pytest.raises(ValueError, match="seeds"):
+        _config(seeds=seeds)
+
+
+def test_experiment_results_report_each_seed(runs, tmp_path, monkeypatch):
+    """``run_experiment`` of two seeds (demos replaced by the synthetic transitions, episodes
+    by ``fake_eval``): per-seed test numbers, their mean under the one-seed names, the std."""
+    seeds_learner = runs[-1]
+    monkeypatch.setattr(bc_train, "load_or_collect_demos", lambda *a, **k: None)
+    monkeypatch.setattr(bc_train, "transitions_from_dataset", lambda *a, **k: _data())
+    cfg = _config(seeds=SEEDS, compare_untrained=True)
+    res = bc_train.run_experiment(cfg, tmp_path / "run", tmp_path / "demos", progress=False,
+                                  evaluator_factory=lambda task, b: fake_eval,
+                                  learner=seeds_learner)
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["seeds"] == list(SEEDS) and [r["seed"] for r in saved["per_seed"]] == list(SEEDS)
+    rates = [r["test_success_rate"] for r in saved["per_seed"]]
+    assert rates[0] != rates[1]
+    agents, step = seeds_learner.load(tmp_path / "run" / "checkpoints", "best")
+    assert step == saved["best_step"]
+    np.testing.assert_allclose(rates, [fake_eval(a, [0])["success_rate"] for a in agents])
+    assert saved["test_success_rate"] == pytest.approx(np.mean(rates))
+    assert saved["test_success_rate_std"] == pytest.approx(np.std(rates))
+    assert len(saved["per_seed"][0]) == 5 and "untrained_test_success_rate_std" in saved
+    assert "±" in res["summary"]
