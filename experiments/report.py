@@ -153,7 +153,7 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "option": d.get("pick_place_option"),
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
-                            "n_additional": _n_additional(d), **_labels(d)})
+                            "n_additional": _n_additional(d), **_seeds(d), **_labels(d)})
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
@@ -167,6 +167,21 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "n_additional": _n_additional(d), **_labels(d)})
     return out
+
+
+def _seeds(d: dict) -> dict:
+    """``{"n_seeds", "success_std"}`` of a several-seed BC run's results.json (``--seeds``:
+    ``test_success_rate`` is then the mean over seeds), else ``{}``."""
+    if not d.get("per_seed") or d.get("test_success_rate_std") is None:
+        return {}
+    return {"n_seeds": len(d["per_seed"]), "success_std": d["test_success_rate_std"]}
+
+
+def _success(r) -> str:
+    """A run's success %, as mean ± std over its seeds for a several-seed run."""
+    if r.get("n_seeds"):
+        return f"{_pct(r['success'])} ± {_pct(r['success_std'])} ({r['n_seeds']} seeds)"
+    return _pct(r["success"])
 
 
 def read_bench(paths) -> list[dict]:
@@ -213,7 +228,7 @@ def table_cluttered(runs) -> list[str]:
             for r in mine:
                 note = _note(r, f"option {r['option_kind']}, CLIP {_clip(r)}, ")
                 lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | "
-                             f"{_pct(r['success'])} / {_num(r['length'])} | {note} |")
+                             f"{_success(r)} / {_num(r['length'])} | {note} |")
     return lines
 
 
@@ -228,7 +243,7 @@ def table_ablations(runs) -> list[str]:
         if not mine:
             lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | - | |")
         for r in mine:
-            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | {_pct(r['success'])} / "
+            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | {_success(r)} / "
                          f"{_num(r['length'])} | {r['task']}, {r['episodes']}, {r['device']}, "
                          f"`{r['path']}` |")
     return lines
@@ -296,7 +311,7 @@ def table_bc(runs) -> list[str]:
         paper = TRANSPORTER_100_DEMOS.get(r["task"])
         note = _note(r, f"preset {r['preset']}, CLIP {_clip(r)}, ")
         lines.append(f"| {r['task']} | {r['method']} | {_num(paper, '{:g}')} | "
-                     f"{_pct(r['success'])} | {note} |")
+                     f"{_success(r)} | {note} |")
     return lines
 
 
@@ -348,7 +363,7 @@ def table_small_scale(runs) -> list[str]:
     for r in rows:
         note = _note(r)
         lines.append(f"| {r['task']} | {r['method']} | {r['preset']} | {r['option_kind']} | "
-                     f"{_clip(r)} | {_pct(r['success'])} | {_num(r['length'])} | {note} |")
+                     f"{_clip(r)} | {_success(r)} | {_num(r['length'])} | {note} |")
     return lines
 
 

@@ -126,3 +126,26 @@ def test_report_generalization_table_places_cpu_rows_apart(tmp_path):
     assert rows == [
         "| cluttered-place-red-in-green | HCLM | cpu, option bc, CLIP no | 62 | 55 | - | - | - | 31 |",
         "| cluttered-place-red-in-green | Pick&Place-only | cpu, option bc, CLIP no | - | - | 20 | - | - | - |"]
+
+
+def test_report_prints_mean_and_std_of_a_several_seed_bc_run(tmp_path):
+    """A ``--seeds`` BC run (results.json with ``per_seed``) shows mean ± std over its seeds."""
+    runs = tmp_path / "runs"
+    _write(runs / "bi-seeds" / "results.json",
+           {"task": "block-insertion", "method": "transporter", "test_success_rate": 0.8,
+            "test_mean_episode_length": 1.2, "test_episodes": 100, "device": "cpu: cpu (x1)",
+            "preset": "cpu", "scale": "cpu", "seeds": [0, 1, 2],
+            "per_seed": [{"seed": 0, "test_success_rate": 0.7}, {"seed": 1, "test_success_rate": 0.8},
+                         {"seed": 2, "test_success_rate": 0.9}],
+            "test_success_rate_mean": 0.8, "test_success_rate_std": 0.0816})
+    _write(runs / "bi-one" / "results.json",
+           {"task": "block-insertion", "method": "two-stream", "test_success_rate": 0.99,
+            "test_mean_episode_length": 1.0, "test_episodes": 100, "device": "cpu: cpu (x1)",
+            "preset": "cpu", "scale": "cpu"})
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    several = [l for l in lines if l.startswith("| block-insertion | transporter |")]
+    one = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
+    assert len(several) == 1 and "| 80 ± 8 (3 seeds) |" in several[0]
+    assert len(one) == 1 and "| 99 |" in one[0] and "±" not in one[0]
