@@ -11,22 +11,16 @@ import jax
 import numpy as np
 import pytest
 
-from hclm_jax.algorithms import bc
-from hclm_jax.networks.resnet import ResNet43Config
-from hclm_jax.networks.transporter import TransporterConfig
+import tiny_bc
 from hclm_jax.training import bc_train, metrics
 
-NET = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(32, 32),
-                        place_rotations=2, crop_size=8, pad=4)
+NET = tiny_bc.transporter(place_rotations=2)
 SEEDS = (3, 5)
 
 
 def _config(**kw):
-    base = dict(task="block-insertion", method="transporter", network=NET, n_demos=2, steps=4,
-                batch_size=2, bc=bc.BCConfig(augment=False), log_every=2, eval_every=2,
-                eval_episodes=2, test_episodes=2, rollout_batch_size=2)
-    base.update(kw)
-    return bc_train.TrainConfig(**base)
+    return tiny_bc.train_config(NET, **{**dict(steps=4, batch_size=2, log_every=2, eval_every=2),
+                                        **kw})
 
 
 def _data():
@@ -122,9 +116,13 @@ def test_seeds_must_be_distinct_non_negative(seeds):
         _config(seeds=seeds)
 
 
+@pytest.mark.slow
 def test_experiment_results_report_each_seed(runs, tmp_path, monkeypatch):
     """``run_experiment`` of two seeds (demos replaced by the synthetic transitions, episodes
-    by ``fake_eval``): per-seed test numbers, their mean under the one-seed names, the std."""
+    by ``fake_eval``): per-seed test numbers, their mean under the one-seed names, the std.
+    Slow: 13 minutes of a test worker on the shared 2-core CPU (session 13); CI checks the
+    per-seed results by ``test_seed_results_report_each_seed_and_the_spread`` and the report's
+    mean ± std by ``tests/test_report.py``."""
     seeds_learner = runs[-1]
     monkeypatch.setattr(bc_train, "load_or_collect_demos", lambda *a, **k: None)
     monkeypatch.setattr(bc_train, "transitions_from_dataset", lambda *a, **k: _data())

@@ -14,15 +14,14 @@ import pytest
 
 from hclm_jax import workspace
 from hclm_jax.algorithms import bc
-from hclm_jax.networks.resnet import ResNet43Config
 from hclm_jax.networks.transporter import TransporterConfig
 from hclm_jax.training import bc_train, bc_update, checkpoints, demos, metrics
+import tiny_bc
 from test_checkpoints import numpy_init
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
 TINY = 32  # side of the corner of the heightmap that tiny-network tests train on
-NET = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(TINY, TINY),
-                        place_rotations=4, crop_size=8, pad=4)
+NET = tiny_bc.transporter(place_rotations=4, side=TINY)
 
 
 def _episode(rng, t, seed):
@@ -63,11 +62,8 @@ def _config(**kw):
     """The tests' run settings; the overfit and resume tests share one compiled chunk of 25
     updates at batch 4 without augmentation (``test_preprocess_augments_labels_with_images``
     covers augmentation)."""
-    base = dict(task="block-insertion", method="transporter", network=NET, n_demos=2, steps=50,
-                batch_size=4, bc=bc.BCConfig(augment=False), log_every=25, eval_every=25,
-                eval_episodes=2, test_episodes=2, rollout_batch_size=2)
-    base.update(kw)
-    return bc_train.TrainConfig(**base)
+    return tiny_bc.train_config(NET, **{**dict(steps=50, batch_size=4, log_every=25,
+                                               eval_every=25), **kw})
 
 
 def test_config_presets_and_errors():

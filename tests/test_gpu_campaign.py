@@ -1,12 +1,18 @@
-"""experiments/gpu_campaign.sh, dry-run on CPU (issue 12 item 6): every job of the GPU
-campaign runs with the small preset and its smallest settings, one process at a time, and
-leaves its small result files; with no time left every job is skipped and the script still ends.
+"""experiments/gpu_campaign.sh, dry-run on CPU (issue 12 item 6), small preset.
+
+In CI: with no time left every job is skipped and the script still ends; with a tiny deadline
+(90 s) the first job runs under that limit (killed at it if it takes longer), every later one
+is skipped, and the script still ends in time. Behind ``slow`` (27 min on the shared 2-core
+CPU): every job of the campaign runs with its smallest settings, one process at a time, and
+leaves its small result files.
 """
 import json
 import os
 import pathlib
 import re
 import subprocess
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 JOBS = ("bench_train", "bench_env", "bc", "hclm", "pp_random_push", "bc_transporter")
@@ -30,6 +36,29 @@ def test_no_time_left_skips_every_job_and_still_ends(tmp_path):
     assert (tmp_path / "c" / "DONE").exists()
 
 
+def test_tiny_deadline_kills_the_job_at_its_limit_skips_the_rest_and_ends(tmp_path):
+    deadline = 90
+    out = _run(tmp_path / "c", deadline, timeout=600)
+    assert out.returncode == 0, out.stderr
+    log = (tmp_path / "c" / "campaign.log").read_text()
+    events = re.findall(r"\[(\d+) s\] (start|end|skip) (\w+)(?: \(limit (\d+) s\)| rc=(\d+))?", log)
+    # bench_train starts first, under at most the deadline; it compiles for about 150 s here, so
+    # it is killed at its limit (rc 124), or ends by itself on a faster machine (rc 0).
+    assert events[0][1:3] == ("start", "bench_train") and int(events[0][3]) <= deadline, log
+    for i, (t, kind, name, limit, rc) in enumerate(events):
+        if kind == "start":  # one job at a time, each inside what was left of the deadline
+            assert events[i + 1][1:3] == ("end", name), log
+            assert int(t) + int(limit) <= deadline + 1, log  # (+1: the log line's second)
+        if kind == "end":
+            assert rc in ("0", "124"), log
+    assert {e[2] for e in events} == {"bench_train", "bench_env", "bc", "hclm", "bc_transporter"}
+    assert "skip bc_transporter" in log  # nothing is left for the last job
+    (end,) = re.findall(r"\[(\d+) s\] all jobs ended", log)
+    assert int(end) <= deadline + 15  # the kill's grace period (10 s) and the skips
+    assert (tmp_path / "c" / "DONE").exists()
+
+
+@pytest.mark.slow
 def test_dry_run_runs_every_job_one_at_a_time(tmp_path):
     out_dir = tmp_path / "c"
     out = _run(out_dir, 1700)

@@ -4,8 +4,9 @@
 processes on localhost started with ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` /
 ``JAX_PROCESS_ID`` (one CPU device each, so the world mesh spans both processes). Each run
 splits a small batch over the mesh, sums across it, runs three BC updates of a tiny Transporter
-with the samples split over the processes, and saves and restores a checkpoint and a metrics
-record in a shared directory.
+with the samples split over the processes, runs the episodes of a toy env through
+``rollout.run_episodes`` (the loop of every evaluation) with the worlds split over the
+processes, and saves and restores a checkpoint and a metrics record in a shared directory.
 """
 import json
 import os
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+TESTS = str(Path(__file__).resolve().parent)  # for the script's ``import tiny_bc``
 
 SCRIPT = textwrap.dedent('''
     import json, sys
@@ -26,10 +28,44 @@ SCRIPT = textwrap.dedent('''
     from hclm_jax import sharding
     initialized = sharding.maybe_initialize_distributed()
     import jax, jax.numpy as jnp, numpy as np
-    from hclm_jax.algorithms import bc
-    from hclm_jax.networks.resnet import ResNet43Config
-    from hclm_jax.networks.transporter import TransporterConfig
     from hclm_jax.training import bc_update, checkpoints, metrics
+    from typing import NamedTuple
+
+
+    class ToyState(NamedTuple):  # what rollout.run_episodes reads of a world
+        x: jax.Array
+        steps: jax.Array
+        done: jax.Array
+        success: jax.Array
+        progress: jax.Array
+        info: dict
+
+
+    class ToyEnv:
+        """A world of one number x: each step adds the action to progress; success at 1, the
+        episode ends there or after 3 steps."""
+        class task:
+            max_steps = 4
+
+        def reset(self, key):
+            z = jnp.zeros((), jnp.int32)
+            return ToyState(jax.random.uniform(key), z, z > 0, z > 0, jnp.zeros(()), {})
+
+        def step(self, s, a):
+            p = s.progress + a
+            return ToyState(s.x, s.steps + 1, (p >= 1) | (s.steps >= 2), p >= 1, p, {})
+
+
+    def toy_policy(key, s):  # refuses to act (valid False) on a small draw
+        a = 2 * s.x * jax.random.uniform(key)
+        return a, a > 0.1
+
+
+    def toy_episodes(rollout):
+        r = rollout.run_episodes(ToyEnv(), toy_policy, list(range(6)), batch_size=4)
+        return [r.success.tolist(), r.length.tolist(), np.round(r.final_progress, 6).tolist(),
+                r.ended_invalid.tolist(), r.env_steps]
+
 
     out = {"initialized": initialized, "processes": jax.process_count(),
            "mesh": int(sharding.world_mesh().devices.size)}
@@ -41,22 +77,14 @@ SCRIPT = textwrap.dedent('''
     keys = sharding.shard_worlds(jax.random.split(jax.random.key(1), 4))
     out["uniform"] = sharding.to_host(jax.jit(jax.vmap(jax.random.uniform))(keys)).tolist()
     # 2. Three BC updates, the batch of 2 split over the mesh (gradients summed across it).
-    cfg = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(32, 32),
-                            place_rotations=2, crop_size=8, pad=4)
-    nets = bc_update.make_networks(cfg, 1e-3)
-    rng = np.random.default_rng(0)
-    batch = {"rgb": rng.integers(0, 255, (2, 32, 32, 3)).astype(np.uint8),
-             "height": rng.uniform(0, 0.05, (2, 32, 32)).astype(np.float16),
-             "p0": np.array([[8, 9], [20, 21]]), "p1": np.array([[16, 12], [10, 25]]),
-             "rot": np.array([0, 1])}
-    state = sharding.replicate(bc_update.init_train_state(nets, jax.random.key(0)))
-    step = jax.jit(lambda s, b, k: bc_update.update_step(nets, bc.BCConfig(augment=False), s, b, k))
-    losses = []
-    for i in range(3):
-        state, m = step(state, sharding.shard_worlds(batch), jax.random.key(i))
-        losses.append([float(m["loss_pick"]), float(m["loss_place"])])
+    sys.path.insert(0, sys.argv[2])
+    import tiny_bc
+    losses, state, nets = tiny_bc.three_updates(sharding)
     out["bc"] = losses
-    # 3. A checkpoint and a metrics record in the shared directory, written once.
+    # 3. Six episodes of a toy env in batches of 4 (the last padded), worlds split over the mesh.
+    from hclm_jax.training import rollout
+    out["episodes"] = toy_episodes(rollout)
+    # 4. A checkpoint and a metrics record in the shared directory, written once.
     run = Path(sys.argv[1])
     ckpt = checkpoints.CheckpointManager(run / "checkpoints", {"test": 1})
     ckpt.save(3, state, {"eval/success_rate": 0.5})
@@ -96,14 +124,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# The two-process runs: 3 processes compiling at once take about 10 minutes of the shared 2-core
+# CPU (session 13), so they run with ``-m slow``; the initializer's checks below run in CI.
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     one_dir, two_dir = tmp_path_factory.mktemp("one"), tmp_path_factory.mktemp("two")
-    one = subprocess.run([sys.executable, "-c", SCRIPT, str(one_dir)], cwd=REPO, env=_env(),
+    one = subprocess.run([sys.executable, "-c", SCRIPT, str(one_dir), TESTS], cwd=REPO, env=_env(),
                          capture_output=True, text=True, timeout=900)
     assert one.returncode == 0, one.stderr[-3000:]
     address = f"localhost:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(two_dir)], cwd=REPO,
+    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(two_dir), TESTS], cwd=REPO,
                               env=_env(JAX_COORDINATOR_ADDRESS=address, JAX_NUM_PROCESSES="2",
                                        JAX_PROCESS_ID=str(i)),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -121,6 +151,7 @@ def runs(tmp_path_factory):
     return _result(one.stdout), outs, two_dir
 
 
+@pytest.mark.slow
 def test_two_processes_form_one_mesh(runs):
     one, two, _ = runs
     assert not one["initialized"] and one["processes"] == 1 and one["mesh"] == 1
@@ -129,6 +160,7 @@ def test_two_processes_form_one_mesh(runs):
         assert r["local_shards"] == 1  # each process holds half of the [4] batch
 
 
+@pytest.mark.slow
 def test_two_processes_compute_what_one_does(runs):
     one, two, _ = runs
     assert one["sum"] == 14.0
@@ -137,9 +169,13 @@ def test_two_processes_compute_what_one_does(runs):
         assert r["doubled"] == one["doubled"] == [0.0, 2.0, 4.0, 6.0]
         assert r["uniform"] == one["uniform"]
         np.testing.assert_allclose(r["bc"], one["bc"], rtol=1e-4, atol=1e-6)
+        assert r["episodes"] == one["episodes"]
+    success, length, _, invalid, env_steps = one["episodes"]
+    assert len(success) == 6 and 0 < sum(success) < 6 and env_steps == sum(length)
     assert np.ravel(one["bc"])[0] != np.ravel(one["bc"])[-1]  # the updates changed the params
 
 
+@pytest.mark.slow
 def test_two_processes_write_files_once(runs):
     one, two, two_dir = runs
     for r in (one, *two):

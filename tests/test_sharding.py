@@ -17,17 +17,15 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 SCRIPT = textwrap.dedent('''
-    import json, os
+    import json, os, sys
     import jax, jax.numpy as jnp, numpy as np
     from hclm_jax import sharding, workspace
     from hclm_jax.env import tasks
     from hclm_jax.env.env import BatchedEnv, Env
-    from hclm_jax.training import bc_update, rollout, seeds
-    from hclm_jax.algorithms import bc, hrl
+    from hclm_jax.training import rollout, seeds
+    from hclm_jax.algorithms import hrl
     from hclm_jax.algorithms.hrl_config import HRLConfig
     from hclm_jax.networks import dlan
-    from hclm_jax.networks.resnet import ResNet43Config
-    from hclm_jax.networks.transporter import TransporterConfig
     from hclm_jax.networks.two_stream import TwoStreamConfig
 
     def on(n):
@@ -45,24 +43,13 @@ SCRIPT = textwrap.dedent('''
         out[f"episodes{n}"] = [res.success.tolist(), res.length.tolist(),
                                np.round(res.final_progress, 5).tolist()]
     # 2. BC: three updates of a tiny Transporter on 2 samples, samples split over the devices.
-    cfg = TransporterConfig(resnet=ResNet43Config(width=4), image_shape=(32, 32),
-                            place_rotations=2, crop_size=8, pad=4)
-    nets = bc_update.make_networks(cfg, 1e-3)
-    rng = np.random.default_rng(0)
-    batch = {"rgb": jnp.asarray(rng.integers(0, 255, (2, 32, 32, 3)), jnp.uint8),
-             "height": jnp.asarray(rng.uniform(0, 0.05, (2, 32, 32)), jnp.float16),
-             "p0": jnp.array([[8, 9], [20, 21]]), "p1": jnp.array([[16, 12], [10, 25]]),
-             "rot": jnp.array([0, 1])}
+    sys.path.insert(0, sys.argv[1])
+    import tiny_bc
     for n in (1, 2):
         on(n)
-        state = sharding.replicate(bc_update.init_train_state(nets, jax.random.key(0)))
-        step = jax.jit(lambda s, b, k: bc_update.update_step(nets, bc.BCConfig(augment=False), s, b, k))
-        losses = []
-        for i in range(3):
-            state, m = step(state, sharding.shard_worlds(batch), jax.random.key(i))
-            losses.append([float(m["loss_pick"]), float(m["loss_place"])])
-        out[f"bc{n}"] = losses
+        out[f"bc{n}"] = tiny_bc.three_updates(sharding)[0]
     # 3. HCLM: three DLAN updates on a batch of 4 split over the devices.
+    rng = np.random.default_rng(0)
     tiny = dlan.DLANConfig(two_stream=TwoStreamConfig(use_clip=False, rgb_width=2, decoder_width=4,
                                                       depth_width=2),
                            image_shape=(32, 16), n_rotations=12, high_width=4, high_hidden=8)
@@ -95,7 +82,7 @@ def two_device_run():
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env["JAX_PLATFORMS"] = "cpu"
     env.pop("HCLM_JAX_DEVICES", None)
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], cwd=REPO, env=env, capture_output=True,
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(Path(__file__).resolve().parent)], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=1800)
     lines = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
     assert proc.returncode == 0 and lines, proc.stderr[-3000:]

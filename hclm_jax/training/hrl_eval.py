@@ -68,19 +68,21 @@ def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> 
 
     def step(state, action, active):
         new, info = rt.step(state, action)
-        return rt.select(jnp.asarray(active), new, state), info
+        return rt.select(sharding.shard_worlds(active), new, state), info
 
     def on_step(state, action, rec, new, info, active):
-        acc["reward"] += np.where(active, np.nan_to_num(np.asarray(new.reward)), 0.0)
-        prim = np.asarray(action.primitive)
-        acc["push"] += active & (prim == PUSH)
-        acc["pick"] += active & (prim == PICK_PLACE)
-        acc["fallback"] += active & np.asarray(rec["fallback"])
-        acc["failed"] += active & np.asarray(info["physics_failed"])
+        h = sharding.to_host({"reward": new.reward, "primitive": action.primitive,
+                              "fallback": rec["fallback"], "failed": info["physics_failed"]})
+        acc["reward"] += np.where(active, np.nan_to_num(h["reward"]), 0.0)
+        acc["push"] += active & (h["primitive"] == PUSH)
+        acc["pick"] += active & (h["primitive"] == PICK_PLACE)
+        acc["fallback"] += active & h["fallback"]
+        acc["failed"] += active & h["failed"]
 
     def on_batch(lo, n, state, invalid):
-        out["success"].append(np.asarray(state.success)[:n])
-        out["length"].append(np.asarray(state.steps)[:n])
+        final = sharding.to_host({"success": state.success, "steps": state.steps})
+        out["success"].append(final["success"][:n])
+        out["length"].append(final["steps"][:n])
         for k in _COUNTS:
             out[k].append(acc[k][:n])
             acc[k] = np.zeros(cfg.num_envs)

@@ -243,7 +243,7 @@ def episode_loop(seeds, batch_size: int, max_steps: int, reset: Callable, act: C
         invalid = np.zeros(batch_size, bool)
         for t in range(max_steps):
             interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
-            ended |= np.asarray(state.done)
+            ended |= sharding.to_host(state.done)
             if ended.all():
                 break
             action, valid, aux = act(ctx, state, t)
@@ -302,23 +302,25 @@ def run_episodes(env: Env, policy, seeds: Sequence[int], batch_size: int, record
 
     def reset(lo, batch):
         reset_keys, policy_keys = episode_keys(batch)
-        return comp.reset(reset_keys), policy_keys
+        return comp.reset(reset_keys), sharding.shard_worlds(policy_keys)
 
     def act(policy_keys, state, t):
-        action, valid = pol(params, policy_keys, jnp.int32(t), state)
-        return action, np.asarray(valid), None
+        action, valid = pol(params, policy_keys, np.int32(t), state)
+        return action, sharding.to_host(valid), None
 
     def step(state, action, active):
-        return comp.step(state, action, jnp.asarray(active)), None
+        return comp.step(state, action, sharding.shard_worlds(active)), None
 
     def on_step(state, action, _aux, new, _info, active):
         steps.append(_host_step(state, action, new, active))
 
     def on_batch(lo, n, state, invalid):
-        success = np.asarray(state.success)[:n]
+        final = sharding.to_host({"success": state.success, "steps": state.steps,
+                                  "progress": state.progress})
+        success = final["success"][:n]
         out["success"].append(success)
-        out["length"].append(np.asarray(state.steps)[:n].astype(np.int32))
-        out["final_progress"].append(np.asarray(state.progress)[:n].astype(np.float32))
+        out["length"].append(final["steps"][:n].astype(np.int32))
+        out["final_progress"].append(final["progress"][:n].astype(np.float32))
         out["ended_invalid"].append(invalid[:n] & ~success)
         if record:
             for b in range(n):
@@ -349,17 +351,21 @@ def run_oracle_episodes(env: Env, seeds: Sequence[int], batch_size: int, record:
 
 def _host_step(state: EnvState, action: Action, new: EnvState, active: np.ndarray) -> dict:
     """One step of a batch on the host: observation before, action, outcome after."""
+    h = sharding.to_host({"rgb": state.obs.rgb, "height": state.obs.height,
+                          "primitive": action.primitive, "p0": action.p0, "p1": action.p1,
+                          "rot": action.rot, "reward": new.reward, "progress": new.progress,
+                          "done": new.done})
     return {
         "active": active,
-        "rgb": np.asarray(state.obs.rgb, np.uint8),
-        "height": np.asarray(state.obs.height).astype(np.float16),
-        "primitive": np.asarray(action.primitive, np.int32),
-        "p0": np.asarray(action.p0, np.int32),
-        "p1": np.asarray(action.p1, np.int32),
-        "rot": np.asarray(action.rot, np.int32),
-        "reward": np.asarray(new.reward, np.float32),
-        "progress": np.asarray(new.progress, np.float32),
-        "done": np.asarray(new.done, bool),
+        "rgb": np.asarray(h["rgb"], np.uint8),
+        "height": np.asarray(h["height"]).astype(np.float16),
+        "primitive": np.asarray(h["primitive"], np.int32),
+        "p0": np.asarray(h["p0"], np.int32),
+        "p1": np.asarray(h["p1"], np.int32),
+        "rot": np.asarray(h["rot"], np.int32),
+        "reward": np.asarray(h["reward"], np.float32),
+        "progress": np.asarray(h["progress"], np.float32),
+        "done": np.asarray(h["done"], bool),
     }
 
 
