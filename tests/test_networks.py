@@ -329,3 +329,20 @@ def test_frozen_clip_gets_no_gradient_state_or_update(clip_pick):
             assert same, k
         elif float(jnp.abs(g_l[k]).max()) > 0:  # (biases of the logits have zero gradient)
             assert not same, k
+
+
+def test_equal_modules_share_one_compiled_init():
+    """``compiled_init.jitted_init``: a second initialisation of an equal module (another key,
+    another module object of the same config) reuses the compiled init; the values still follow
+    the key."""
+    import flax.linen as nn
+
+    from hclm_jax.networks import compiled_init
+
+    x = jnp.zeros((1, 3))
+    init = compiled_init.jitted_init(nn.Dense(4))
+    assert compiled_init.jitted_init(nn.Dense(4)) is init
+    assert compiled_init.jitted_init(nn.Dense(5)) is not init
+    a = init(jax.random.key(0), x)["params"]["kernel"]
+    b = compiled_init.jitted_init(nn.Dense(4))(jax.random.key(1), x)["params"]["kernel"]
+    assert init._cache_size() == 1 and not np.allclose(a, b)

@@ -52,7 +52,7 @@ import optax
 
 from hclm_jax.algorithms import bc, exploration, q_targets
 from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PUSH, HRLConfig
-from hclm_jax.networks import dlan, two_stream
+from hclm_jax.networks import compiled_init, dlan, two_stream
 from hclm_jax.networks.dlan import DLANConfig
 from hclm_jax.workspace import DEPTH_MEAN, DEPTH_STD
 
@@ -175,7 +175,7 @@ def init_train_state(key: Array, config: HRLTrainConfig, example_obs: Array,
         ``config.dlan.two_stream.clip_weights`` when ``use_clip``.
     """
     if variables is None:
-        variables = dict(jax.jit(dlan.make_network(config.dlan).init)(
+        variables = dict(compiled_init.jitted_init(dlan.make_network(config.dlan))(
             key, jnp.zeros_like(example_obs)))
         if config.dlan.uses_clip:
             variables = two_stream.load_clip_weights(variables, config.dlan.two_stream)

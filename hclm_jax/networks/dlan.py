@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from hclm_jax import config_checks as check
 from hclm_jax import workspace
-from hclm_jax.networks import image_ops, push_frame, two_stream
+from hclm_jax.networks import compiled_init, image_ops, push_frame, two_stream
 from hclm_jax.networks.grconvnet import GRConvNet, GRConvNetConfig, rgbd_input
 from hclm_jax.networks.resnet import KERNEL_INIT, ConvBlock
 from hclm_jax.networks.transporter import OUTSIDE_VALUE
@@ -295,7 +295,7 @@ def init_variables(config: DLANConfig, key: Array, batch_size: int = 1,
     ``load_clip`` is False (``two_stream.load_clip_weights``).
     """
     x = jnp.zeros((batch_size, *config.image_shape, 6), jnp.float32)
-    variables = dict(jax.jit(make_network(config).init)(key, x))
+    variables = dict(compiled_init.jitted_init(make_network(config))(key, x))
     if config.uses_clip and load_clip:
         variables = two_stream.load_clip_weights(variables, config.two_stream)
     return variables

@@ -46,7 +46,7 @@ import numpy as np
 
 from hclm_jax import config_checks as check
 from hclm_jax import workspace
-from hclm_jax.networks import image_ops, two_stream
+from hclm_jax.networks import compiled_init, image_ops, two_stream
 from hclm_jax.networks.resnet import ResNet43_8s, ResNet43Config
 from hclm_jax.networks.two_stream import TwoStreamConfig, TwoStreamFCN
 
@@ -279,9 +279,9 @@ def init_variables(module: nn.Module, key: jax.Array, batch_size: int = 1,
     x = jnp.zeros((batch_size, *cfg.image_shape, 6), jnp.float32)
     if isinstance(module, PlaceNet):
         pick = jnp.zeros((batch_size, 2), jnp.int32)
-        variables = jax.jit(module.init)(key, x, pick)
+        variables = compiled_init.jitted_init(module)(key, x, pick)
     else:
-        variables = jax.jit(module.init)(key, x)
+        variables = compiled_init.jitted_init(module)(key, x)
     variables = dict(variables)
     if cfg.backbone == "two_stream" and cfg.two_stream.use_clip and load_clip:
         variables = two_stream.load_clip_weights(variables, cfg.two_stream)
