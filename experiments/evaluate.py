@@ -14,7 +14,11 @@ is neither a BC option nor an HCLM run (e.g. ``--method romannet``), exit 2.
 A BC run (``python -m experiments.train --method transporter|two-stream|romannet-bc``; the last:
 RoManNet-demo's pick and place GR-ConvNets, ``hclm_jax.training.romannet_bc_train``) is a greedy
 pick&place policy; the JSON names its method, preset and whether CLIP weights were used (never
-for the Transporter and romannet-bc).
+for the Transporter and romannet-bc). A several-seed BC run (``--seeds``) is evaluated seed by
+seed, each at its own best step by default (or all at ``--step``), on the same episodes: the JSON
+holds the mean over seeds under the one-seed names, ``success_rate_std`` and
+``mean_length_std`` (ddof 0), ``seeds``, ``per_seed`` (each seed's rate, length and step) and
+``step`` as the list of the seeds' steps.
 
 Baselines of the paper's Table II from a clean task's BC run: ``--task cluttered-X`` with the
 default ``--policy option`` is Pick&Place-only; ``--policy pp-random-push`` alternates that
@@ -100,8 +104,8 @@ def main(argv=None) -> int:
         if not args.task.startswith(tasks.CLUTTERED_PREFIX):
             print("error: --n-additional applies to cluttered tasks only", file=sys.stderr)
             return 2
-    try:  # a BC run of any method: transporter, two-stream or romannet-bc
-        agent, config, step = romannet_bc_train.load_bc_agent(args.checkpoint, args.step)
+    try:  # a BC run of any method: transporter, two-stream or romannet-bc; every seed of it
+        loaded, config = romannet_bc_train.load_bc_agents(args.checkpoint, args.step)
     except checkpoints.CheckpointError as e:
         _error(e)
         return 1
@@ -110,25 +114,19 @@ def main(argv=None) -> int:
         return 2
     split_seeds = (seeds.test_seeds if args.split == "test" else seeds.validation_seeds)(args.episodes)
     t0 = time.perf_counter()
-    batch = min(args.batch_size, args.episodes)
-    if args.policy == "option" and args.n_additional is None and not args.settings:
-        evaluate = bc_train.make_env_evaluator(args.task, batch, args.progress)
-        out = evaluate(agent, split_seeds)
-    else:
-        from hclm_jax.env import tasks
-        from hclm_jax.env.env import Env
-        from hclm_jax.training import baselines, rollout
-
-        policy = agent.rollout_policy  # params_policy of its nets (Transporter or GR-ConvNet)
-        if args.policy in ("pp-random-push", "pp-object-push"):
-            start = "uniform" if args.policy == "pp-random-push" else "objects"
-            policy = baselines.alternating_policy(policy, push_start=start)
-        roots = _roots(args)
-        env = Env(tasks.make(args.task, roots["task"]), roots["env"], roots["scene"])
-        res = rollout.run_episodes(env, policy, split_seeds, batch,
-                                   progress_bar=args.progress, params=agent.variables)
-        out = bc_train.summarize_episodes(res.success, res.length,
-                                          {"env_steps_per_s": res.env_steps / max(res.wall_s, 1e-9)})
+    evaluate = _bc_evaluator(args, min(args.batch_size, args.episodes))
+    outs = [evaluate(agent, split_seeds) for _, agent, _ in loaded]
+    out, step = outs[0], loaded[0][2]
+    per_seed = {}
+    if len(loaded) > 1:  # a several-seed run: the mean under the one-seed names, each seed beside
+        per_seed = bc_train.seed_results([s for s, _, _ in loaded], outs,
+                                         steps=[st for _, _, st in loaded])
+        out = {**out, "success_rate": per_seed["test_success_rate_mean"],
+               "mean_length": per_seed["test_mean_episode_length_mean"],
+               "success_rate_std": per_seed["test_success_rate_std"],
+               "mean_length_std": per_seed["test_mean_episode_length_std"]}
+        step = [st for _, _, st in loaded]
+        per_seed = {"seeds": per_seed["seeds"], "per_seed": per_seed["per_seed"]}
     result = {"task": args.task, "trained_on": config.task, "method": config.method,
               "preset": config.preset, "scale": presets.scale_of(config.preset),
               "pick_place_option_kind": "bc",
@@ -136,10 +134,16 @@ def main(argv=None) -> int:
                                         and config.network.two_stream.use_clip),
               "policy": args.policy, "n_additional": args.n_additional,
               "checkpoint": str(args.checkpoint), "step": step, "split": args.split,
-              **_settings_record(args),
-              **out, "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
+              **_settings_record(args), **out, **per_seed,
+              "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
+    for (s, _, st), o in zip(loaded, outs) if per_seed else ():
+        print(f"  seed {s} (step {st}): success rate {o['success_rate']:.3f}, mean episode "
+              f"length {o['mean_length']:.2f}")
+    spread = (f" ± {out['success_rate_std']:.3f} (mean ± std over seeds "
+              f"{', '.join(str(s) for s, _, _ in loaded)})" if per_seed else "")
     print(f"{args.task} ({args.split}, {out['episodes']} episodes, step {step}): "
-          f"success rate {out['success_rate']:.3f}, mean episode length {out['mean_length']:.2f}")
+          f"success rate {out['success_rate']:.3f}{spread}, mean episode length "
+          f"{out['mean_length']:.2f}")
     path = Path(args.out) if args.out else (
         checkpoints.checkpoint_root(args.checkpoint).parent
         / f"evaluate-{args.task}-{args.split}-{args.episodes}"
@@ -147,6 +151,34 @@ def main(argv=None) -> int:
           f"{'' if args.n_additional is None else f'-clutter{args.n_additional}'}.json")
     _write(path, result)
     return 0
+
+
+def _bc_evaluator(args, batch: int):
+    """``evaluate(agent, seeds) -> {"success_rate", "mean_length", "episodes", ...}`` of one BC
+    option under ``args``: the option alone on the task's own env, or (``--policy``,
+    ``--n-additional``, ``--set``) a baseline policy around it on the env those settings give."""
+    from hclm_jax.training import bc_train
+
+    if args.policy == "option" and args.n_additional is None and not args.settings:
+        return bc_train.make_env_evaluator(args.task, batch, args.progress)
+    from hclm_jax.env import tasks
+    from hclm_jax.env.env import Env
+    from hclm_jax.training import baselines, rollout
+
+    roots = _roots(args)
+    env = Env(tasks.make(args.task, roots["task"]), roots["env"], roots["scene"])
+
+    def evaluate(agent, split_seeds):
+        policy = agent.rollout_policy  # params_policy of its nets (Transporter or GR-ConvNet)
+        if args.policy in ("pp-random-push", "pp-object-push"):
+            start = "uniform" if args.policy == "pp-random-push" else "objects"
+            policy = baselines.alternating_policy(policy, push_start=start)
+        res = rollout.run_episodes(env, policy, split_seeds, batch,
+                                   progress_bar=args.progress, params=agent.variables)
+        return bc_train.summarize_episodes(
+            res.success, res.length, {"env_steps_per_s": res.env_steps / max(res.wall_s, 1e-9)})
+
+    return evaluate
 
 
 def _error(e) -> None:

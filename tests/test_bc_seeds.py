@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import tiny_bc
-from hclm_jax.training import bc_train, metrics
+from hclm_jax.training import bc_train, checkpoints, metrics
 
 NET = tiny_bc.transporter(place_rotations=2)
 SEEDS = (3, 5)
@@ -92,8 +92,8 @@ def test_two_seeds_in_one_run_equal_two_runs(runs):
 def test_seed_stacked_checkpoint_loads_each_seed(runs):
     singles, multi, _, d, _ = runs
     cfg = _config(seeds=SEEDS)
-    agents, step = bc_train.transporter_learner(cfg).load(d / "checkpoints", "latest")
-    assert step == 4 and len(agents) == 2
+    agents, steps = bc_train.transporter_learner(cfg).load(d / "checkpoints", "latest")
+    assert steps == [4, 4] and len(agents) == 2
     for agent, (res, _) in zip(agents, singles):
         want = fake_eval(bc_train.TransporterAgent.from_state(NET, res.state), [0])
         assert fake_eval(agent, [0])["success_rate"] == pytest.approx(want["success_rate"],
@@ -102,12 +102,69 @@ def test_seed_stacked_checkpoint_loads_each_seed(runs):
     assert saved["seeds"] == list(SEEDS)
 
 
+def _two_best_steps(runs, run_dir):
+    """A two-seed checkpoint in ``run_dir``: seed 3 validated best at step 2, seed 5 at step 4,
+    the mean best at step 2, with distinct weights at the two steps. Returns what ``fake_eval``
+    gives seed 3's weights of step 2 and seed 5's of step 4."""
+    singles, multi, _, _, _ = runs
+    cfg = _config(seeds=SEEDS)
+    early = bc_train.stack_seeds([res.state for res, _ in singles])
+    late = multi.state
+    mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", cfg.checkpoint_config(),
+                                        also_keep=tuple(map(bc_train.seed_metric, SEEDS)))
+    for step, state, (a, b) in ((2, early, (0.9, 0.1)), (4, late, (0.2, 0.6))):
+        mgr.save(step, state, {"eval/success_rate": (a + b) / 2, bc_train.seed_metric(3): a,
+                               bc_train.seed_metric(5): b})
+    return [fake_eval(bc_train.TransporterAgent.from_state(NET, bc_train.seed_slice(st, i)),
+                      [0])["success_rate"] for i, st in enumerate((early, late))]
+
+
+def test_evaluate_reports_each_seed_at_its_best_step_and_the_mean(runs, tmp_path, monkeypatch,
+                                                                   capsys):
+    """``experiments.evaluate`` on a several-seed BC run (episodes replaced by ``fake_eval``):
+    one evaluation per seed at its own best step, the mean and std over seeds, each seed."""
+    from experiments import evaluate
+
+    want = _two_best_steps(runs, tmp_path / "run")
+    monkeypatch.setattr(bc_train, "make_env_evaluator", lambda task, batch, progress: fake_eval)
+    out = tmp_path / "eval.json"
+    assert evaluate.main(["--task", _config().task, "--checkpoint", str(tmp_path / "run"),
+                          "--episodes", "2", "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["seeds"] == list(SEEDS) and d["step"] == [2, 4]
+    assert [(r["seed"], r["best_step"]) for r in d["per_seed"]] == [(3, 2), (5, 4)]
+    np.testing.assert_allclose([r["test_success_rate"] for r in d["per_seed"]], want, rtol=1e-6)
+    assert d["success_rate"] == pytest.approx(np.mean(want))
+    assert d["success_rate_std"] == pytest.approx(np.std(want))
+    assert "mean ± std over seeds 3, 5" in capsys.readouterr().out
+
+
+def test_each_seed_loads_from_its_own_best_step(runs, tmp_path):
+    """Seed 3 validated best at step 2 and seed 5 at step 4, the mean best at step 2: "best"
+    gives each seed its own step (as a run of that seed alone would be tested), a one-seed
+    load needs the seed named, and evaluate-style loading returns every seed."""
+    want = _two_best_steps(runs, tmp_path)
+    loaded = bc_train.load_seed_agents(tmp_path, "best")
+    assert [(s, st) for s, _, st in loaded] == [(3, 2), (5, 4)]
+    np.testing.assert_allclose([fake_eval(a, [0])["success_rate"] for _, a, _ in loaded], want,
+                               rtol=1e-6)
+    assert [st for _, _, st in bc_train.load_seed_agents(tmp_path, "latest")] == [4, 4]
+    agent, _, step = bc_train.load_agent(tmp_path, "best", seed=5)
+    assert step == 4 and fake_eval(agent, [0])["success_rate"] == pytest.approx(want[1])
+    with pytest.raises(checkpoints.CheckpointError, match="several-seed run"):
+        bc_train.load_agent(tmp_path)
+    with pytest.raises(checkpoints.CheckpointError, match="not seed 4"):
+        bc_train.load_agent(tmp_path, seed=4)
+
+
 def test_seed_results_report_each_seed_and_the_spread():
     tests = [{"success_rate": 0.5, "mean_length": 2.0}, {"success_rate": 1.0, "mean_length": 3.0}]
     out = bc_train.seed_results((0, 1), tests)
     assert out["seeds"] == [0, 1] and [r["seed"] for r in out["per_seed"]] == [0, 1]
     assert out["test_success_rate_mean"] == 0.75 and out["test_success_rate_std"] == 0.25
-    assert "untrained_test_success_rate_mean" not in out
+    assert "untrained_test_success_rate_mean" not in out and "best_step" not in out["per_seed"][0]
+    steps = bc_train.seed_results((0, 1), tests, steps=[2, 4])["per_seed"]
+    assert [r["best_step"] for r in steps] == [2, 4]
 
 
 @pytest.mark.parametrize("seeds", [(1,), (1, 1), (0, -1), [0, 1]])
@@ -134,8 +191,8 @@ def test_experiment_results_report_each_seed(runs, tmp_path, monkeypatch):
     assert saved["seeds"] == list(SEEDS) and [r["seed"] for r in saved["per_seed"]] == list(SEEDS)
     rates = [r["test_success_rate"] for r in saved["per_seed"]]
     assert rates[0] != rates[1]
-    agents, step = seeds_learner.load(tmp_path / "run" / "checkpoints", "best")
-    assert step == saved["best_step"]
+    agents, steps = seeds_learner.load(tmp_path / "run" / "checkpoints", "best")
+    assert steps == [r["best_step"] for r in saved["per_seed"]]
     np.testing.assert_allclose(rates, [fake_eval(a, [0])["success_rate"] for a in agents])
     assert saved["test_success_rate"] == pytest.approx(np.mean(rates))
     assert saved["test_success_rate_std"] == pytest.approx(np.std(rates))

@@ -84,6 +84,22 @@ def test_keep_best_and_latest(tmp_path):
     assert mgr.steps() == [2, 4, 5]
 
 
+def test_also_keep_keeps_each_metrics_best_step(tmp_path):
+    """A several-seed run: the best step by the mean and each seed's own best survive pruning."""
+    mgr = CheckpointManager(tmp_path, {"a": 1}, metric="eval/success_rate",
+                            also_keep=("eval/seed_0/success_rate", "eval/seed_1/success_rate"))
+    tree = {"w": jnp.zeros(2)}
+    for step, s0, s1 in ((10, 0.9, 0.1), (20, 0.6, 0.8), (30, 0.2, 0.9), (40, 0.5, 0.5),
+                         (50, 0.1, 0.2)):
+        mgr.save(step, tree, {"eval/success_rate": (s0 + s1) / 2, "eval/seed_0/success_rate": s0,
+                              "eval/seed_1/success_rate": s1})
+    assert mgr.steps() == [10, 20, 30, 50]  # seed 0's best, the mean's, seed 1's, the latest
+    assert mgr.best_step() == 20
+    assert mgr.best_step("eval/seed_0/success_rate") == 10
+    assert mgr.best_step("eval/seed_1/success_rate") == 30
+    assert mgr.best_step("eval/no_such_metric") == 50  # never validated: the latest
+
+
 
 def test_relative_directory_saves_and_restores(tmp_path, monkeypatch):
     """A run directory given relative to the working directory (the CLI default runs/TASK-METHOD):

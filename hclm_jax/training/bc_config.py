@@ -18,6 +18,14 @@ from hclm_jax.training.presets import PRESETS
 
 METHODS = ("transporter", "two-stream")
 BEST_METRIC = "eval/success_rate"
+
+
+def seed_metric(seed: int) -> str:
+    """The validation success of seed ``seed`` of a several-seed run (``TrainConfig.seeds``):
+    the metric that ranks that seed's own checkpoints (its best step)."""
+    return f"eval/seed_{int(seed)}/success_rate"
+
+
 CPU_WIDTH = 16  # network width of the ``cpu`` preset (docs/design-notes.md "cpu preset")
 # Adam step of the ``cpu`` preset: 10x Ravens' 1e-4, for 20x fewer updates of a 4x narrower net
 # (at 1e-4 a Transporter reached 66 % on block-insertion in 2000 updates; measured in

@@ -20,8 +20,10 @@ from hclm_jax.env.env import PICK_PLACE, Action
 from hclm_jax.networks.transporter import PickNet, PlaceNet, TransporterConfig
 from hclm_jax.training import checkpoints
 
-from hclm_jax.training.bc_config import BEST_METRIC, TrainConfig, config_from_checkpoint
-from hclm_jax.training.bc_update import TrainState, _variables, abstract_train_state, make_networks
+from hclm_jax.training.bc_config import (BEST_METRIC, TrainConfig, config_from_checkpoint,
+                                         seed_metric)
+from hclm_jax.training.bc_update import (TrainState, _variables, abstract_train_state,
+                                         make_networks, seed_slice)
 
 
 # -- the policy ---------------------------------------------------------------------------------
@@ -126,10 +128,62 @@ def params_policy(config: TransporterConfig) -> Callable:
 
 # -- restoring a policy -------------------------------------------------------------------------
 
-def load_agent(checkpoint: str | os.PathLike, step: int | str = "best"
+def load_agent(checkpoint: str | os.PathLike, step: int | str = "best", seed: int | None = None
                ) -> tuple[TransporterAgent, TrainConfig, int]:
     """(agent, config, step) from a checkpoint directory, run directory or step directory
-    (a step directory selects that step). Raises ``checkpoints.CheckpointError``."""
+    (a step directory selects that step). A several-seed run (``TrainConfig.seeds``) needs
+    ``seed``: one of its seeds, whose own best step "best" then means (``load_seed_agents``
+    loads them all). Raises ``checkpoints.CheckpointError``."""
+    path, root, step = _checkpoint_step(checkpoint, step)
+    config = config_from_checkpoint(root)
+    if config.seeds:
+        if seed is None:
+            raise checkpoints.CheckpointError(
+                f"{root} holds a several-seed run (seeds {', '.join(map(str, config.seeds))}); "
+                "one seed's option is needed here: use a run of one seed (experiments.train "
+                "--seed S) as the option; python -m experiments.evaluate tests every seed of "
+                "this run")
+        by_seed = {s: (a, st) for s, a, st in load_seed_agents(path, step, config)}
+        if seed not in by_seed:
+            raise checkpoints.CheckpointError(
+                f"{root} holds seeds {', '.join(map(str, config.seeds))}, not seed {seed}")
+        agent, step = by_seed[seed]
+        return agent, config, step
+    if seed is not None and seed != config.seed:
+        raise checkpoints.CheckpointError(f"{root} holds seed {config.seed} only, not seed {seed}")
+    ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
+    nets = make_networks(config.network, config.bc.learning_rate)
+    state, meta = ckpt.restore(abstract_train_state(nets), step)
+    return TransporterAgent.from_state(config.network, state), config, int(meta["step"])
+
+
+def load_seed_agents(checkpoint: str | os.PathLike, step: int | str = "best",
+                     config: TrainConfig | None = None
+                     ) -> list[tuple[int, TransporterAgent, int]]:
+    """``[(seed, agent, step)]`` of every seed of a checkpoint, in the run's seed order. With
+    ``step`` "best" each seed comes from its own best step (its validation success,
+    ``seed_metric``; the earliest on ties; the latest step if none was validated), as a run of
+    that seed alone would be tested; any other ``step`` loads that step for every seed. A
+    one-seed run gives one entry."""
+    path, root, step = _checkpoint_step(checkpoint, step)
+    config = config_from_checkpoint(root) if config is None else config
+    if not config.seeds:
+        agent, _, st = load_agent(path, step)
+        return [(config.seed, agent, st)]
+    nets = make_networks(config.network, config.bc.learning_rate)
+    n = len(config.seeds)
+    abstract = jax.tree.map(lambda a: jax.ShapeDtypeStruct((n, *a.shape), a.dtype),
+                            abstract_train_state(nets))
+    ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
+    steps = [ckpt.resolve(ckpt.best_step(seed_metric(s)) if step == "best" else step)
+             for s in config.seeds]
+    restored = {st: ckpt.restore(abstract, st)[0] for st in sorted(set(steps))}
+    return [(s, TransporterAgent.from_state(config.network, seed_slice(restored[st], i)), st)
+            for i, (s, st) in enumerate(zip(config.seeds, steps))]
+
+
+def _checkpoint_step(checkpoint, step):
+    """(path, checkpoint root, step): a ``step_*`` directory selects its own step."""
     path = Path(checkpoint)
     root = checkpoints.checkpoint_root(path)
     if path.name.startswith(checkpoints.STEP_PREFIX):
@@ -137,8 +191,4 @@ def load_agent(checkpoint: str | os.PathLike, step: int | str = "best"
             step = int(path.name[len(checkpoints.STEP_PREFIX):])
         except ValueError:
             raise checkpoints.CheckpointError(f"bad step directory name {path}") from None
-    config = config_from_checkpoint(root)
-    ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
-    nets = make_networks(config.network, config.bc.learning_rate)
-    state, meta = ckpt.restore(abstract_train_state(nets), step)
-    return TransporterAgent.from_state(config.network, state), config, int(meta["step"])
+    return path, root, step

@@ -53,9 +53,9 @@ from hclm_jax.training import seeds as seeds_lib
 # bc_policy (the option as a policy); ``bc_train.NAME`` keeps working for each.
 from hclm_jax.training.bc_config import (
     BEST_METRIC, CPU_LEARNING_RATE, CPU_WIDTH, METHODS, TRANSITION_KEYS, TrainConfig,
-    config_from_checkpoint, network_config, preset_config)
+    config_from_checkpoint, network_config, preset_config, seed_metric)
 from hclm_jax.training.bc_policy import (
-    TransporterAgent, greedy_actions, load_agent, params_policy)
+    TransporterAgent, greedy_actions, load_agent, load_seed_agents, params_policy)
 from hclm_jax.training.bc_update import (
     NetState, Networks, TrainState, abstract_train_state, default_init, init_train_state,
     make_chunk_fn, make_networks, preprocess, sample_batch, sampled_update, seed_slice,
@@ -63,8 +63,8 @@ from hclm_jax.training.bc_update import (
 
 __all__ = [  # the re-exported names above, and this module's own
     "PickNet", "PlaceNet", "BEST_METRIC", "CPU_LEARNING_RATE", "CPU_WIDTH", "METHODS", "TRANSITION_KEYS", "TrainConfig",
-    "config_from_checkpoint", "network_config", "preset_config", "TransporterAgent",
-    "greedy_actions", "load_agent", "params_policy", "NetState", "Networks", "TrainState",
+    "config_from_checkpoint", "network_config", "preset_config", "seed_metric", "TransporterAgent",
+    "greedy_actions", "load_agent", "load_seed_agents", "params_policy", "NetState", "Networks", "TrainState",
     "abstract_train_state", "default_init", "init_train_state", "make_chunk_fn", "make_networks",
     "preprocess", "sample_batch", "sampled_update", "seed_slice", "stack_seeds", "train_chunk",
     "update_step", "seed_keys", "seed_results",
@@ -172,7 +172,7 @@ class Learner:
       n_seeds: 0 for one seed; S > 0 for a seed-stacked learner (``TrainConfig.seeds``): ``init``
         takes S keys, states and ``chunk``'s key and metrics have a leading seed axis [S],
         ``agent`` takes one seed's state (``bc_update.seed_slice``) and ``load`` returns a list
-        of S agents.
+        of S agents and a list of S steps (with "best", each seed's own best step).
     """
 
     check: Callable[[Mapping[str, Any]], None]
@@ -218,10 +218,8 @@ def _seeds_learner(config: TrainConfig, nets: Networks, init_fn: Callable | None
         return TransporterAgent.from_state(config.network, state)
 
     def load(checkpoint, step):
-        ckpt = checkpoints.CheckpointManager(checkpoints.checkpoint_root(checkpoint), None,
-                                             metric=BEST_METRIC)
-        state, meta = ckpt.restore(abstract(), step)
-        return [agent(seed_slice(state, i)) for i in range(n)], int(meta["step"])
+        loaded = load_seed_agents(checkpoint, step, config)
+        return [a for _, a, _ in loaded], [st for _, _, st in loaded]
 
     return Learner(check=lambda data: check_transitions(data, config.network), init=init,
                    abstract=abstract, chunk=make_chunk_fn(nets, config, n_seeds=n),
@@ -308,8 +306,10 @@ def make_train(config: TrainConfig, data: Mapping[str, Any], run_dir: str | os.P
             k_init, k_train = ks[:, 0], ks[:, 1]
         else:
             k_init, k_train = jax.random.split(key)
-        ckpt = checkpoints.CheckpointManager(run_dir / "checkpoints", config.checkpoint_config(),
-                                             metric=BEST_METRIC)
+        # A several-seed run also keeps each seed's own best step (tested there).
+        ckpt = checkpoints.CheckpointManager(
+            run_dir / "checkpoints", config.checkpoint_config(), metric=BEST_METRIC,
+            also_keep=tuple(seed_metric(s) for s in run_seeds) if n_seeds else ())
         latest = ckpt.latest_step()
         resumed_from = None
         if latest is not None and not resume:
@@ -434,14 +434,18 @@ def summary_sentence(config: TrainConfig, test: dict, untrained: dict | None,
     return text + "."
 
 
-def seed_results(seeds, tests: list[dict], untrained: list[dict] | None = None) -> dict:
+def seed_results(seeds, tests: list[dict], untrained: list[dict] | None = None,
+                 steps: list[int] | None = None) -> dict:
     """The several-seed fields of a BC ``results.json``: ``seeds``, ``per_seed`` (each seed's
-    test success rate and mean length, and its untrained networks' if measured) and the
-    standard deviations over seeds (ddof 0) beside the means that the one-seed fields hold."""
+    test success rate and mean length, the step it was tested at (``steps``: its own best
+    step) and its untrained networks' rate if measured) and the standard deviations over
+    seeds (ddof 0) beside the means that the one-seed fields hold."""
     rows = []
     for i, (s, t) in enumerate(zip(seeds, tests)):
         row = {"seed": int(s), "test_success_rate": t["success_rate"],
                "test_mean_episode_length": t["mean_length"]}
+        if steps is not None:
+            row["best_step"] = int(steps[i])
         if untrained is not None:
             row["untrained_test_success_rate"] = untrained[i]["success_rate"]
             row["untrained_test_mean_episode_length"] = untrained[i]["mean_length"]
@@ -481,13 +485,20 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
     n_seeds = learner.n_seeds
     run_keys = seed_keys(config) if n_seeds else jax.random.PRNGKey(config.seed)
     result = train(run_keys)
+    # Several seeds: each seed's own best step (``load_seed_agents``); ``best_step`` below is
+    # then the best step by the mean validation over the seeds, and ``per_seed`` holds each.
     agents, best_step = learner.load(result.checkpoint_dir, "best")
-    agents = agents if n_seeds else [agents]
+    seed_steps = best_step if n_seeds else None
+    agents, best_step = (agents, result.best_step) if n_seeds else ([agents], best_step)
     test = (seeds_lib.test_seeds(config.test_episodes) if test_seeds is None
             else np.asarray(test_seeds))
     t1 = time.perf_counter()
-    metrics_lib.status(f"testing the best checkpoint (step {best_step}) on {len(test)} test "
-                       f"episodes" + (f", each of {n_seeds} seeds" if n_seeds else ""))
+    metrics_lib.status(
+        f"testing the best checkpoint (step {best_step}) on {len(test)} test episodes"
+        if not n_seeds else
+        f"testing each of {n_seeds} seeds at its own best step ("
+        + ", ".join(f"seed {s}: {st}" for s, st in zip(config.seeds, seed_steps))
+        + f") on {len(test)} test episodes")
     tests = [evaluate(a, test) if len(test) else summarize_episodes([], []) for a in agents]
     test_out = tests[0]
     if n_seeds:  # the mean over seeds under the one-seed names; each seed beside it
@@ -543,7 +554,7 @@ def run_experiment(config: TrainConfig, run_dir: str | os.PathLike, dataset_path
         results["untrained_test_success_rate"] = untrained["success_rate"]
         results["untrained_test_mean_episode_length"] = untrained["mean_length"]
     if n_seeds:
-        results.update(seed_results(config.seeds, tests, untrained_runs))
+        results.update(seed_results(config.seeds, tests, untrained_runs, seed_steps))
         results["summary"] += (f" Over {n_seeds} seeds ({', '.join(map(str, config.seeds))}) "
                                f"the test success rate was "
                                f"{results['test_success_rate']:.2f} ± "

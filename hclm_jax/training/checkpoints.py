@@ -15,7 +15,8 @@ that step again replaces it (the resumed run redoes the step). Removing a step d
 half-deleted step that looks complete; the next pruning removes it.
 
 Retention: after each save the manager keeps the ``keep_latest`` newest steps and the best step
-by ``metric`` (``mode`` "max" or "min"; ties keep the earlier step) and removes other complete
+by ``metric`` (``mode`` "max" or "min"; ties keep the earlier step), and the best step by each
+metric of ``also_keep`` (a several-seed run's per-seed validation), and removes other complete
 steps that it or an earlier run of this directory wrote, incomplete steps older than the newest
 complete one, and the ``resume`` item of every step but the newest. It never overwrites a
 complete step: saving a step that already exists, or opening a directory whose ``config.json``
@@ -242,10 +243,15 @@ class CheckpointManager:
       metric: name of the metric in ``save(..., metrics)`` that selects the best checkpoint.
       mode: "max" or "min".
       keep_latest: number of newest steps kept besides the best (>= 1).
+      also_keep: further metric names whose best steps retention keeps too (same ``mode``):
+        a several-seed run keeps each seed's own best step (``eval/seed_S/success_rate``)
+        beside the best by the mean over seeds, so that each seed can be tested where its own
+        validation peaked (``best_step(name)``).
     """
 
     def __init__(self, directory: str | os.PathLike, config: Any = None,
-                 metric: str = "eval/success_rate", mode: str = "max", keep_latest: int = 1):
+                 metric: str = "eval/success_rate", mode: str = "max", keep_latest: int = 1,
+                 also_keep: tuple[str, ...] = ()):
         if mode not in ("max", "min"):
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
         if not isinstance(keep_latest, int) or keep_latest < 1:
@@ -254,6 +260,7 @@ class CheckpointManager:
         # relative to where the user started the command).
         self.root = Path(directory).absolute()
         self.metric, self.mode, self.keep_latest = metric, mode, keep_latest
+        self.also_keep = tuple(also_keep)
         cfg_path = self.root / CONFIG_FILE
         if config is None:
             self.config = load_config(self.root)
@@ -290,11 +297,13 @@ class CheckpointManager:
         s = self.steps()
         return s[-1] if s else None
 
-    def best_step(self) -> int | None:
-        """Best complete step by ``metric`` (earliest on ties); the latest if none has it."""
+    def best_step(self, metric: str | None = None) -> int | None:
+        """Best complete step by ``metric`` (default: the manager's ``metric``; earliest on
+        ties); the latest if no step has it."""
+        metric = self.metric if metric is None else metric
         best, best_v = None, None
         for s in self.steps():
-            v = self.meta(s).get("metrics", {}).get(self.metric)
+            v = self.meta(s).get("metrics", {}).get(metric)
             if v is None or not np.isfinite(v):
                 continue
             better = best_v is None or (v > best_v if self.mode == "max" else v < best_v)
@@ -335,9 +344,10 @@ class CheckpointManager:
     def _prune(self) -> None:
         steps = self.steps()
         keep = set(steps[-self.keep_latest:])
-        best = self.best_step()
-        if best is not None:
-            keep.add(best)
+        for metric in (self.metric, *self.also_keep):
+            best = self.best_step(metric)
+            if best is not None:
+                keep.add(best)
         for s in steps:
             if s not in keep:
                 _remove_step(_step_dir(self.root, s))

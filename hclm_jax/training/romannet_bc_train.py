@@ -264,6 +264,18 @@ def load_bc_agent(checkpoint: str | os.PathLike, step: int | str = "best"):
     return bc_train.load_agent(checkpoint, step)
 
 
+def load_bc_agents(checkpoint: str | os.PathLike, step: int | str = "best"):
+    """``([(seed, agent, step)], config)``: every seed of a BC run of any method, as
+    ``load_bc_agent`` loads one; a several-seed run (``--seeds``) gives each seed, with "best"
+    each from its own best step (``bc_train.load_seed_agents``); other runs give one entry."""
+    saved = checkpoints.load_config(checkpoint)
+    if isinstance(saved, dict) and saved.get("seeds") and saved.get("method") in bc_config.METHODS:
+        config = bc_train.config_from_checkpoint(checkpoints.checkpoint_root(checkpoint))
+        return bc_train.load_seed_agents(checkpoint, step, config), config
+    agent, config, st = load_bc_agent(checkpoint, step)
+    return [(config.seed, agent, st)], config
+
+
 def _check(data: Mapping[str, Any]) -> None:
     # The demos as recorded (what the Transporter trains on): full-resolution heightmaps, the
     # env's 36 place bins; ``to_batch`` maps them onto the view.
