@@ -232,20 +232,48 @@ def table_cluttered(runs) -> list[str]:
     return lines
 
 
-def table_ablations(runs) -> list[str]:
+def _has_ablations(runs) -> bool:
+    """Whether ``runs`` hold a trained run of an ablation of Table IV (not plain HCLM)."""
+    return any(r["method"] in ABLATION_NAMES and r["method"] != "hclm" and r["kind"] == "train"
+               for r in runs)
+
+
+def table_ablations(runs, paper_scale: bool = True) -> list[str]:
+    """Paper Table IV (ablations) with our paper-scale rows, or (``paper_scale`` False) our
+    rows below paper scale, grouped by task, preset, option and CLIP, the paper's numbers
+    beside them for reference only."""
     task = "cluttered-stack-block-pyramid"
-    lines = [f"## Ablations on {task} (paper Table IV)", "",
-             "| method | paper | ours (any cluttered task) | ours: task, episodes, device, run |",
-             "| --- | --- | --- | --- |"]
-    for method, name in ABLATION_NAMES.items():
-        paper = PAPER_TABLE_IV[method]
-        mine = [r for r in runs if r["method"] == method and r["kind"] == "train"]
-        if not mine:
-            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | - | |")
-        for r in mine:
-            lines.append(f"| {name} | {paper[0]} / {paper[1]:.2f} | {_success(r)} / "
-                         f"{_num(r['length'])} | {r['task']}, {r['episodes']}, {r['device']}, "
-                         f"`{r['path']}` |")
+    if paper_scale:
+        lines = [f"## Ablations on {task} (paper Table IV)", "",
+                 "| method | paper | ours (any cluttered task) | ours: task, episodes, device, run |",
+                 "| --- | --- | --- | --- |"]
+    else:
+        lines = ["## Ablations below paper scale (paper Table IV beside, for reference)", "",
+                 f"Success % / mean episode length; paper = {task} in PyBullet at paper scale, "
+                 "not comparable with these rows (smaller networks, fewer episodes, another "
+                 "task).", "",
+                 "| task | preset, option, CLIP | method | paper | ours | episodes, device, run |",
+                 "| --- | --- | --- | --- | --- | --- |"]
+    trained = [r for r in runs if r["method"] in ABLATION_NAMES and r["kind"] == "train"]
+    groups = sorted({(r["task"], r["preset"], r["option_kind"], _clip(r)) for r in trained})
+    if paper_scale:
+        groups = [None]
+    for g in groups:
+        for method, name in ABLATION_NAMES.items():
+            paper = PAPER_TABLE_IV[method]
+            mine = [r for r in trained if r["method"] == method
+                    and (g is None or (r["task"], r["preset"], r["option_kind"], _clip(r)) == g)]
+            cells = f"{paper[0]} / {paper[1]:.2f}"
+            if g is not None:
+                head = f"| {g[0]} | {g[1]}, option {g[2]}, CLIP {g[3]} | {name} | {cells} |"
+            else:
+                head = f"| {name} | {cells} |"
+            if not mine:
+                lines.append(f"{head} - | |")
+            for r in mine:
+                where = (f"{r['episodes']}, {r['device']}, `{r['path']}`" if g is not None else
+                         f"{r['task']}, {r['episodes']}, {r['device']}, `{r['path']}`")
+                lines.append(f"{head} {_success(r)} / {_num(r['length'])} | {where} |")
     return lines
 
 
@@ -377,6 +405,8 @@ def render(runs, bench) -> str:
     if len(paper) < len(runs):
         parts.append(table_small_scale(runs))
         small = [r for r in runs if r.get("scale") != "paper"]
+        if _has_ablations(small):
+            parts.append(table_ablations(small, paper_scale=False))
         if _generalization_rows(small):
             parts.append(table_generalization(small, paper_scale=False))
     if any(r.get("what") == "oracle" for r in bench):

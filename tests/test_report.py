@@ -149,3 +149,29 @@ def test_report_prints_mean_and_std_of_a_several_seed_bc_run(tmp_path):
     one = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
     assert len(several) == 1 and "| 80 ± 8 (3 seeds) |" in several[0]
     assert len(one) == 1 and "| 99 |" in one[0] and "±" not in one[0]
+
+
+def test_report_ablation_table_below_paper_scale(tmp_path):
+    """Paper Table IV at CPU scale: HCLM and its ablations of one task and label group in a
+    table of their own, the paper's numbers beside for reference, dashes where not run; no
+    CPU row in the paper-scale ablation table."""
+    runs = tmp_path / "runs"
+    labels = {"preset": "cpu", "scale": "cpu", "clip_weights_used": False,
+              "pick_place_option": "bc two-stream x (step 500)", "device": "cpu",
+              "task": "cluttered-place-red-in-green", "test_episodes": 100}
+    for method, rate, length in (("hclm", 0.6, 6.5), ("hclm-no-seq", 0.45, 7.25)):
+        _write(runs / method / "results.json",
+               {"method": method, "test_success_rate": rate,
+                "test_mean_episode_length": length, **labels})
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
+    text = out.read_text()
+    paper_part, small_part = text.split("## Runs below paper scale")
+    assert "45 / 7.25" not in paper_part
+    part = small_part.split("## Ablations below paper scale")[1].split("## ")[0]
+    rows = [l for l in part.splitlines() if l.startswith("| cluttered-place-red-in-green")]
+    head = "| cluttered-place-red-in-green | cpu, option bc, CLIP no |"
+    assert rows[0] == f"{head} HCLM with original Transporter | 71 / 12.87 | - | |"
+    assert f"{head} HCLM w/o SEQ | 79 / 11.98 | 45 / 7.25 | 100, cpu, `{runs / 'hclm-no-seq' / 'results.json'}` |" in rows
+    assert f"{head} HCLM | 87 / 10.95 | 60 / 6.50 | 100, cpu, `{runs / 'hclm' / 'results.json'}` |" in rows
+    assert len(rows) == 5
