@@ -20,7 +20,8 @@ are printed as a table and appended as JSON lines to ``--out`` if given.
 ``--what oracle``: each task's scripted oracle on ``--episodes`` test-seed episodes, run
 ``--batch-size`` at a time after one untimed warm-up batch on validation seeds (compilation):
 success rate, mean episode length, episodes/s, demos/s (successful episodes/s) and env-steps/s,
-compile time. Default tasks: all twelve (the cluttered ones are references: the oracle does not
+compile time, and (JSON) ``batched_steps`` and ``world_use``, the share of stepped worlds that
+ran an episode (ended worlds take the next episodes, so only the run's tail idles). Default tasks: all twelve (the cluttered ones are references: the oracle does not
 push).
 
 ``--what devices``: primitives/s of the batched env and updates/s of the cpu preset's HCLM
@@ -367,6 +368,10 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out, roots=None,
                "ended_invalid": int(res.ended_invalid.sum()),
                "episodes_per_s": len(res.success) / res.wall_s, "demos_per_s": n_ok / res.wall_s,
                "env_steps_per_s": res.env_steps / res.wall_s, "wall_s": res.wall_s,
+               "batched_steps": res.batched_steps,
+               # share of the stepped worlds that ran an episode (per-world refill: idle worlds
+               # only in the run's tail)
+               "world_use": res.env_steps / max(res.batched_steps * b, 1),
                "warmup_s": t_warm, "max_steps": int(env.task.max_steps),
                **_settings_record(settings)}
         rows.append(row)

@@ -24,84 +24,112 @@ class _Fake:
 
     def __init__(self, with_valid=True):
         self.with_valid = with_valid
-        self.resets, self.acts, self.steps, self.batches = [], [], [], []
+        self.resets, self.acts, self.steps, self.ends = [], [], [], []
 
-    def reset(self, lo, batch):
-        self.resets.append((lo, batch.tolist()))
+    def reset(self, batch):
+        self.resets.append(batch.tolist())
         steps = np.zeros(len(batch), np.int64)
-        return _State(batch.copy(), steps, batch % 10 == 0), ("ctx", lo)
+        return _State(batch.copy(), steps, batch % 10 == 0), np.arange(len(batch)) + 100 * len(
+            self.resets)
 
     def act(self, ctx, state, t):
-        self.acts.append((ctx, t))
-        refuse = state.seed // 10 - 1
+        self.acts.append((np.asarray(ctx).tolist(), t.tolist()))
+        refuse = np.asarray(state.seed) // 10 - 1
         valid = refuse != t
         return "action", (valid if self.with_valid else None), t
 
     def step(self, state, action, active):
         assert action == "action" and active.dtype == bool
-        steps = state.steps + active
-        new = _State(state.seed, steps, state.done | (steps >= state.seed % 10))
+        steps = np.asarray(state.steps) + active
+        seed = np.asarray(state.seed)
+        new = _State(seed, steps, np.asarray(state.done) | (steps >= seed % 10))
         return new, {"t": len(self.steps)}
 
     def on_step(self, state, action, aux, new, info, active):
-        self.steps.append((aux, active.copy(), new.steps.copy()))
+        self.steps.append((aux.tolist(), active.tolist(), np.asarray(new.steps).tolist()))
 
-    def on_batch(self, lo, n, state, invalid):
-        self.batches.append((lo, n, state.steps.copy(), invalid.copy()))
+    def on_end(self, episodes, worlds, state, invalid):
+        for e, w, bad in zip(episodes, worlds, invalid):
+            self.ends.append((int(e), int(w), int(np.asarray(state.seed)[w]),
+                              int(np.asarray(state.steps)[w]), bool(bad)))
 
     def run(self, seeds, batch_size, max_steps):
         return rollout.episode_loop(seeds, batch_size, max_steps, self.reset, self.act, self.step,
-                                    self.on_step, self.on_batch)
+                                    self.on_step, self.on_end)
+
+    def ended(self):
+        """{episode index: (seed, steps, invalid)}"""
+        return {e: (seed, n, bad) for e, _, seed, n, bad in self.ends}
 
 
-def test_batches_are_padded_with_copies_that_never_act():
+def test_ended_worlds_start_the_next_episodes_and_pools_are_padded():
     fake = _Fake()
     env_steps = fake.run([3, 1, 2, 0, 5], batch_size=2, max_steps=10)
-    assert fake.resets == [(0, [3, 1]), (2, [2, 0]), (4, [5, 5])]
-    assert [(lo, n) for lo, n, _, _ in fake.batches] == [(0, 2), (2, 2), (4, 1)]
-    final = [s.tolist() for _, _, s, _ in fake.batches]
-    assert final == [[3, 1], [2, 0], [5, 0]]  # the padding copy of seed 5 never stepped
-    assert env_steps == 3 + 1 + 2 + 0 + 5  # real worlds' executed steps only
-    # Every step of the last batch had the copy inactive; the loop stopped when all were done.
-    last = [active.tolist() for t, active, _ in fake.steps[-5:]]
-    assert last == [[True, False]] * 5
-    assert [t for (ctx, t) in fake.acts if ctx == ("ctx", 4)] == [0, 1, 2, 3, 4]
+    # Pools of two seeds, the last padded with a copy of its last seed (never run).
+    assert fake.resets == [[3, 1], [2, 0], [5, 5]]
+    assert fake.ended() == {0: (3, 3, False), 1: (1, 1, False), 2: (2, 2, False),
+                            3: (0, 0, False), 4: (5, 5, False)}
+    # World 1 ended seed 1 after one step and took seed 2 at once (a new pool); at step 3 seed
+    # 3 (world 0) and seed 2 (world 1) ended, world 0 took seed 0 (done at its reset; then no
+    # episode was left for it) and world 1 seed 5 (the last pool).
+    assert [(w, seed) for _, w, seed, _, _ in fake.ends] == [(1, 1), (0, 3), (1, 2), (0, 0),
+                                                              (1, 5)]
+    assert env_steps == 3 + 1 + 2 + 0 + 5
+    assert all(any(active) for _, active, _ in fake.steps)
+    assert len(fake.steps) == 3 + 5  # the batch loop before refill: 3 + 2 + 5
+    # The episode step t of each world restarts at 0 with each new episode.
+    first = fake.acts[0][1]
+    assert first == [0, 0] and fake.acts[1][1] == [1, 0]
 
 
-def test_done_worlds_stop_acting_and_the_batch_ends_when_all_are_done():
+def test_results_do_not_depend_on_the_batch_size():
+    seeds = [7, 3, 25, 0, 4, 13, 9, 1, 2]
+    out = {}
+    for b in (1, 2, 4, 16):
+        fake = _Fake()
+        env_steps = fake.run(seeds, batch_size=b, max_steps=6)
+        out[b] = (fake.ended(), env_steps)
+    assert all(v == out[1] for v in out.values())
+    ended, env_steps = out[1]
+    assert sorted(ended) == list(range(len(seeds)))
+    # 7 and 9 capped at 6 steps; 25 refused at step 1 (after 1 step); 13 refused at step 0.
+    assert ended[0] == (7, 6, False) and ended[6] == (9, 6, False)
+    assert ended[2] == (25, 1, True) and ended[5] == (13, 0, True)
+    assert env_steps == 6 + 3 + 1 + 0 + 4 + 0 + 6 + 1 + 2
+
+
+def test_each_world_keeps_its_episodes_context():
+    """``ctx`` (e.g. policy keys) moves with the episode into the world that runs it."""
     fake = _Fake()
-    fake.run([2, 4], batch_size=2, max_steps=10)
-    actives = [active.tolist() for _, active, _ in fake.steps]
-    assert actives == [[True, True]] * 2 + [[False, True]] * 2
-    assert fake.batches[0][2].tolist() == [2, 4]
-    assert [t for _, t in fake.acts] == [0, 1, 2, 3]  # no act once every world is done
+    fake.run([1, 4, 2, 3], batch_size=2, max_steps=10)
+    # Pool 1's ctx: 100, 101; pool 2's: 200, 201. Seed 1 ends after 1 step, world 0 takes seed 2
+    # (pool 2, entry 0, ctx 200); seed 4's world keeps ctx 101.
+    assert fake.acts[0][0] == [100, 101] and fake.acts[1][0] == [200, 101]
 
 
-def test_max_steps_caps_a_batch():
+def test_max_steps_caps_an_episode():
     fake = _Fake()
     env_steps = fake.run([7, 9, 3], batch_size=3, max_steps=4)
-    assert fake.batches[0][2].tolist() == [4, 4, 3]
+    assert fake.ended() == {0: (7, 4, False), 1: (9, 4, False), 2: (3, 3, False)}
     assert env_steps == 11 and len(fake.acts) == 4
 
 
-def test_a_refusal_ends_the_world_unexecuted():
+def test_a_refusal_ends_the_episode_unexecuted():
     fake = _Fake()
     # Seed 25: done after 5 steps, refuses at step 1; seed 3: done after 3 steps.
     env_steps = fake.run([25, 3], batch_size=2, max_steps=10)
-    lo, n, steps, invalid = fake.batches[0]
-    assert steps.tolist() == [1, 3] and invalid.tolist() == [True, False]
+    assert fake.ended() == {0: (25, 1, True), 1: (3, 3, False)}
     assert env_steps == 4
-    # Seed 13 refuses at step 0 only: alone in its batch, nothing is stepped at all.
+    # Seed 13 refuses at step 0 only: alone, nothing is stepped at all.
     fake = _Fake()
     assert fake.run([13], batch_size=1, max_steps=10) == 0
-    assert fake.steps == [] and fake.batches[0][3].tolist() == [True]
+    assert fake.steps == [] and fake.ended() == {0: (13, 0, True)}
 
 
-def test_without_valid_every_world_that_is_not_done_acts():
+def test_without_valid_every_running_episode_acts():
     fake = _Fake(with_valid=False)
     env_steps = fake.run([25, 3], batch_size=2, max_steps=10)
-    lo, n, steps, invalid = fake.batches[0]
-    assert steps.tolist() == [5, 3] and not invalid.any() and env_steps == 8
+    assert fake.ended() == {0: (25, 5, False), 1: (3, 3, False)} and env_steps == 8
 
 
 def test_interrupts_are_checked_once_per_step(monkeypatch):
@@ -109,7 +137,9 @@ def test_interrupts_are_checked_once_per_step(monkeypatch):
     monkeypatch.setattr(interrupts, "check", lambda: calls.append(1))
     fake = _Fake()
     fake.run([2, 4], batch_size=2, max_steps=10)
-    assert len(calls) == len(fake.acts) + 1  # and once more at the step that sees all done
+    # once per step, at the passes that end episodes (seed 2's, then seed 4's) and at the last
+    # pass, which finds none left
+    assert len(calls) == len(fake.acts) + 3
 
     def stop_at_third():
         calls.append(1)
@@ -121,9 +151,11 @@ def test_interrupts_are_checked_once_per_step(monkeypatch):
     fake = _Fake()
     with pytest.raises(interrupts.Stopped):
         fake.run([5, 5], batch_size=2, max_steps=10)
-    assert len(fake.steps) == 2 and fake.batches == []
+    assert len(fake.steps) == 2 and fake.ends == []
 
 
-def test_bad_batch_size():
+def test_bad_batch_size_and_no_seeds():
     with pytest.raises(ValueError, match="batch_size"):
         _Fake().run([1], batch_size=0, max_steps=1)
+    fake = _Fake()
+    assert fake.run([], batch_size=2, max_steps=3) == 0 and fake.resets == []

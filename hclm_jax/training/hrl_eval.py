@@ -6,6 +6,7 @@ checkpoints (``abstract_checkpoint``, ``load_train_state``), and a finished run 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import time
@@ -35,9 +36,12 @@ _COUNTS = ("reward", "push", "pick", "fallback", "failed")  # per-episode sums o
 
 def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> dict:
     """Greedy episodes (both epsilons 0 unless ``exploration`` says otherwise) on ``seeds``,
-    ``num_envs`` at a time (``rollout.episode_loop``); each episode depends only on its seed.
-    Every world acts at every step until done (no ``valid`` mask); step t of the batch that starts
-    at ``seeds[lo]`` uses the policy key ``fold_in(key, lo * max_steps + t)``.
+    ``num_envs`` worlds at a time, each starting the next episode when its own ends
+    (``rollout.episode_loop``). Every world acts at every step until done (no ``valid`` mask).
+    The n-th batched step of the loop uses the policy key ``fold_in(key, n)`` for all its worlds
+    (``rt.policy`` splits it per world): with the greedy epsilons of 0 (the defaults) no action
+    reads it, so each episode depends only on its seed; with exploration in evaluation an
+    episode's random draws would also depend on when its world started it.
 
     Returns a flat dict: success_rate, mean_episode_length, mean_reward (per executed step),
     push_count / pick_place_count / fallback_count (per episode), physics_failures, episodes,
@@ -54,16 +58,19 @@ def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> 
     variables = sharding.replicate(variables)  # beside worlds split over the devices
     max_steps = int(rt.env.task.max_steps)
     t0 = time.perf_counter()
-    out = {k: [] for k in ("success", "length") + _COUNTS}
-    acc = {k: np.zeros(cfg.num_envs) for k in _COUNTS}  # the current batch's sums [B]
+    n = len(seeds)
+    out = {"success": np.zeros(n, bool), "length": np.zeros(n, np.int64),
+           **{k: np.zeros(n) for k in _COUNTS}}
+    acc = {k: np.zeros(cfg.num_envs) for k in _COUNTS}  # each world's running episode's sums
+    calls = itertools.count()
 
-    def reset(lo, batch):
+    def reset(batch):
         reset_keys, _ = rollout.episode_keys(batch)
-        return rt.reset(reset_keys), lo
+        return rt.reset(reset_keys), None
 
-    def act(lo, state, t):
-        action, rec = rt.policy(variables, jax.random.fold_in(key, lo * max_steps + t),
-                                state, eps_h, eps_p)
+    def act(_ctx, state, _t):
+        step_key = sharding.replicate(jax.random.fold_in(key, next(calls)))  # beside the worlds
+        action, rec = rt.policy(variables, step_key, state, eps_h, eps_p)
         return action, None, rec  # every world acts (the option's refusals are fallbacks)
 
     def step(state, action, active):
@@ -79,17 +86,17 @@ def evaluate(rt: _Runtime, variables: dict, seeds, key: Array | None = None) -> 
         acc["fallback"] += active & h["fallback"]
         acc["failed"] += active & h["failed"]
 
-    def on_batch(lo, n, state, invalid):
+    def on_end(eps, worlds, state, _invalid):
         final = sharding.to_host({"success": state.success, "steps": state.steps})
-        out["success"].append(final["success"][:n])
-        out["length"].append(final["steps"][:n])
+        out["success"][eps] = final["success"][worlds]
+        out["length"][eps] = final["steps"][worlds]
         for k in _COUNTS:
-            out[k].append(acc[k][:n])
-            acc[k] = np.zeros(cfg.num_envs)
+            out[k][eps] = acc[k][worlds]
+            acc[k][worlds] = 0.0
 
     env_steps = rollout.episode_loop(seeds, cfg.num_envs, max_steps, reset, act, step, on_step,
-                                     on_batch)
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
+                                     on_end)
+    cat = out
     wall = time.perf_counter() - t0
     steps = max(float(cat["length"].sum()), 1.0)
     mean = lambda a: float(np.mean(a)) if len(a) else float("nan")

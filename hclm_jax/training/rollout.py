@@ -5,21 +5,27 @@ a PRNG key, ``state`` an ``EnvState`` without batch axis, ``valid`` a bool [] th
 the policy refuses to act (an oracle that sees no target). ``run_episodes`` vmaps and jits it;
 ``oracle_policy(env)`` wraps the task's scripted oracle as one.
 
-How a batch of episodes runs (``run_episodes``, through ``episode_loop``, the one loop that
-``hrl_eval.evaluate`` runs too):
+How episodes run (``run_episodes``, through ``episode_loop``, the one loop that
+``hrl_eval.evaluate`` and ``romannet_train.evaluate`` run too):
 
-- Seeds are cut into batches of ``batch_size``; the last batch is padded with copies of its last
-  seed (so one compiled program serves every batch) and the copies are dropped.
-- Keys: ``PRNGKey(seed)`` is split into a reset key and a policy key; step t's policy key is
-  ``fold_in(policy_key, t)``. An episode depends on its seed only, never on its batch-mates or
-  the batch size.
+- ``batch_size`` worlds are stepped at once. Each runs one episode after another: a world whose
+  episode ended starts the next episode not yet begun (in seed order) at the next step, so no
+  world steps a finished episode while episodes remain (**per-world refill**; before session
+  14 a batch of B episodes ran until its longest episode ended). Reset states come in pools of
+  B seeds (one batched reset per B episodes; the last pool padded with copies of its last seed,
+  which never run, so one compiled reset serves every pool).
+- Keys: ``PRNGKey(seed)`` is split into a reset key and a policy key; step t of the episode uses
+  ``fold_in(policy_key, t)``. An episode depends on its seed only, never on its world, its
+  batch-mates or the batch size.
 - A Python loop over steps calls the jitted, vmapped policy, then one jitted, vmapped step. It
-  stops when every env of the batch has ended, or after ``max_steps`` (the task's if None).
-- **Masking**: an env is *active* at step t if it is not done and its policy said valid. Every env
-  of the batch is stepped (vmap computes them all anyway), but an inactive env keeps its old state
-  (``jnp.where`` over the whole state), so a finished episode's final state, step count and
-  progress never change after it ended. An invalid policy output ends the episode, as a failure
-  unless it had already succeeded; that step is not executed and not recorded.
+  stops when every episode has ended; an episode ends when done, or after ``max_steps`` (the
+  task's if None).
+- **Masking**: a world is *active* at a step if its episode has not ended and its policy said
+  valid. Every world of the batch is computed (vmap computes them all anyway), but an inactive
+  world keeps its old state (``jnp.where`` over the whole state), so an ended episode's final
+  state, step count and progress never change before its world is refilled. An invalid policy
+  output ends the episode, as a failure unless it had already succeeded; that step is not
+  executed and not recorded.
 - Policy and step are two jitted programs, so every policy shares the one compiled step.
 - The compiled functions are cached per ``Env`` object (on the object) and for its last 4
   policy functions: build the env and the policy once and reuse them across calls. For learned
@@ -112,6 +118,8 @@ class RolloutResult:
       episodes: one ``EpisodeRecord`` per episode if ``record``, else None.
       wall_s: seconds spent (compilation included).
       env_steps: executed (active) env steps over all episodes.
+      batched_steps: batched env steps (calls of the vmapped step); ``env_steps /
+        (batched_steps * batch_size)`` is the share of stepped worlds that ran an episode.
     """
 
     seeds: np.ndarray
@@ -122,6 +130,7 @@ class RolloutResult:
     episodes: list[EpisodeRecord] | None
     wall_s: float
     env_steps: int
+    batched_steps: int = 0
 
     @property
     def success_rate(self) -> float:
@@ -169,7 +178,8 @@ class _Compiled:
         return self._reset(sharding.shard_worlds(keys))  # worlds split over the devices
 
     def policy(self, policy, with_params: bool):
-        """Jitted ``(params, keys [B], t, state [B]) -> (Action [B], valid [B])``."""
+        """Jitted ``(params, keys [B], t [B], state [B]) -> (Action [B], valid [B])``: world
+        b's key at its episode's step t[b] is ``fold_in(keys[b], t[b])``."""
         key = (policy, with_params)
         fn = self._policies.get(key)
         if fn is None:
@@ -177,7 +187,7 @@ class _Compiled:
                 one = lambda p, k, t, s: policy(p, jax.random.fold_in(k, t), s)
             else:
                 one = lambda p, k, t, s: policy(jax.random.fold_in(k, t), s)
-            fn = self._policies[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, None, 0)))
+            fn = self._policies[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
             while len(self._policies) > _POLICY_CACHE_SIZE:
                 self._policies.popitem(last=False)
         self._policies.move_to_end(key)
@@ -201,85 +211,136 @@ def _seed_array(seeds, batch_size: int) -> np.ndarray:
     return np.asarray(seeds, dtype=np.int64).reshape(-1)
 
 
+@jax.jit
+def take_worlds(state, pool, src: jax.Array, mask: jax.Array):
+    """Worlds ``mask`` [B] of ``state`` replaced by worlds ``src`` [B] (int) of ``pool`` (pytrees
+    with a leading world axis; ``pool``'s may differ from B): how ``episode_loop`` starts new
+    episodes in the worlds whose episodes ended."""
+    return select_worlds(mask, jax.tree.map(lambda p: p[src], pool), state)
+
+
 def episode_loop(seeds, batch_size: int, max_steps: int, reset: Callable, act: Callable,
                  step: Callable, on_step: Callable | None = None,
-                 on_batch: Callable | None = None) -> int:
+                 on_end: Callable | None = None, take: Callable = take_worlds) -> int:
     """The one batched episode loop of every evaluation, demo collection and baseline
-    (``run_episodes``, ``hrl_eval.evaluate``): chunks, padding, reset, steps, masks, interrupts.
+    (``run_episodes``, ``hrl_eval.evaluate``, ``romannet_train.evaluate``): B worlds, each
+    running one episode after another, resets, masks, interrupts.
 
-    Seeds [N] are cut into batches of B = ``batch_size``, the last padded with copies of its last
-    seed (one compiled program serves every batch); the copies never act. A world is *ended* once
-    its state is done, a padding copy, or its policy refused to act; it is *active* at step t if
-    not ended and its policy's ``valid`` is True. A batch stops when every world has ended, no
-    world is active, or after ``max_steps`` steps. ``interrupts.check()`` runs once per step.
+    **Per-world refill** (issue 12 item 4): a world whose episode has ended starts the next
+    episode not yet begun at its next step, so no world steps a finished episode while episodes
+    remain (before session 14 a batch of B episodes stepped until its longest one ended). The
+    reset states come in pools of B: ``reset`` of the next B seeds (the last pool padded with
+    copies of its last seed, so one compiled reset serves every pool; the copies never run), one
+    pool at a time as the episodes consume it, so N episodes cost ceil(N / B) batched resets as
+    before. Episodes start in seed order; which world runs an episode never changes what it
+    does when ``act`` and ``step`` treat worlds independently (a world's policy key comes from its
+    own seed, ``run_episodes``), so results do not depend on B.
+
+    An episode *ends* when its state is done (also at its reset), its policy refused to act
+    (``valid`` False: that step is not executed), or after ``max_steps`` executed steps. A world
+    is *active* at a step if its episode has not ended and its policy's ``valid`` is True; only
+    active worlds are stepped (``step`` keeps the others). The loop stops when every episode
+    has ended. ``interrupts.check()`` runs once per step.
 
     Args:
       seeds: int64 [N] episode seeds.
-      batch_size: B >= 1.
-      max_steps: cap on the steps of a batch.
-      reset: ``reset(lo, batch) -> (state, ctx)``: ``batch`` int64 [B], the seeds of the batch
-        that starts at ``seeds[lo]``; ``state`` a batched env state (``done`` bool [B]); ``ctx``
-        what ``act`` needs (e.g. policy keys [B, 2]).
-      act: ``act(ctx, state, t) -> (action [B], valid, aux)``: ``valid`` bool [B] (NumPy) or None
-        (every world acts); ``aux`` goes to ``on_step``.
+      batch_size: B >= 1, the worlds stepped at once.
+      max_steps: cap on the executed steps of an episode.
+      reset: ``reset(batch) -> (state, ctx)``: ``batch`` int64 [B], seeds of a pool; ``state``
+        a batched env state (``done`` bool [B]); ``ctx`` a pytree with a leading [B] axis (or
+        None) of what ``act`` needs per world (e.g. policy keys [B, 2]); both are moved into the
+        worlds by ``take``.
+      act: ``act(ctx, state, t) -> (action [B], valid, aux)``: ``t`` int32 [B] (NumPy), each
+        world's step in its episode; ``valid`` bool [B] (NumPy) or None (every world acts);
+        ``aux`` goes to ``on_step``.
       step: ``step(state, action, active) -> (new, info)``: ``active`` bool [B] (NumPy); ``new``
         the stepped state where active, the old one elsewhere; ``info`` goes to ``on_step``.
       on_step: ``on_step(state, action, aux, new, info, active)`` after every executed step.
-      on_batch: ``on_batch(lo, n, state, invalid)`` after every batch: ``n`` real worlds (the
-        first n of B), ``state`` the final state [B], ``invalid`` bool [B] the worlds whose policy
-        refused to act before they were done.
+      on_end: ``on_end(episodes, worlds, state, invalid)`` before ended episodes' worlds are
+        refilled: ``episodes`` int [k] their indices into ``seeds``, ``worlds`` int [k] their
+        worlds in the batch, ``state`` the batched state holding their final states, ``invalid``
+        bool [k] whose policy refused to act before they were done.
+      take: ``take(state, pool, src, mask)`` (``take_worlds``).
     Returns:
-      env_steps: executed (active) steps of real worlds over all batches.
+      env_steps: executed (active) steps over all episodes.
     """
     seeds = _seed_array(seeds, batch_size)
+    n_total, b = len(seeds), batch_size
+    if n_total == 0:
+        return 0
+
+    def draw(first):
+        chunk = seeds[first:first + b]
+        state, ctx = reset(np.concatenate([chunk, np.full(b - len(chunk), chunk[-1], np.int64)]))
+        return state, ctx, first, len(chunk)
+
+    state, ctx, pool_first, pool_n = draw(0)
+    pool_state, pool_ctx = state, ctx
+    pool_pos = pool_n  # the first pool is the batch itself
+    episode = np.full(b, -1, np.int64)  # the episode each world runs; -1: none left (idle)
+    episode[:pool_n] = np.arange(pool_n)
+    t = np.zeros(b, np.int32)
+    invalid = np.zeros(b, bool)
     env_steps = 0
-    for lo in range(0, len(seeds), batch_size):
-        chunk = seeds[lo:lo + batch_size]
-        n = len(chunk)
-        batch = np.concatenate([chunk, np.full(batch_size - n, chunk[-1], np.int64)])
-        state, ctx = reset(lo, batch)
-        ended = np.zeros(batch_size, bool)
-        ended[n:] = True  # padding copies never act
-        invalid = np.zeros(batch_size, bool)
-        for t in range(max_steps):
-            interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
-            ended |= sharding.to_host(state.done)
-            if ended.all():
-                break
-            action, valid, aux = act(ctx, state, t)
-            if valid is None:
-                active = ~ended
-            else:
-                invalid |= ~ended & ~valid
-                active = ~ended & valid
-                ended |= ~valid
-                if not active.any():
-                    break
-            new, info = step(state, action, active)
-            if on_step is not None:
-                on_step(state, action, aux, new, info, active)
-            env_steps += int(active[:n].sum())
-            state = new
-        if on_batch is not None:
-            on_batch(lo, n, state, invalid)
+    while True:
+        interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
+        live = episode >= 0
+        ended = live & (sharding.to_host(state.done) | invalid | (t >= max_steps))
+        if ended.any():
+            worlds = np.nonzero(ended)[0]
+            if on_end is not None:
+                on_end(episode[worlds], worlds, state, invalid[worlds])
+            episode[worlds] = -1
+            while len(worlds) and (pool_pos < pool_n or pool_first + pool_n < n_total):
+                if pool_pos == pool_n:  # the pool is used up: the next B seeds
+                    pool_state, pool_ctx, pool_first, pool_n = draw(pool_first + pool_n)
+                    pool_pos = 0
+                k = min(len(worlds), pool_n - pool_pos)
+                here, worlds = worlds[:k], worlds[k:]
+                src = np.zeros(b, np.int32)
+                src[here] = np.arange(pool_pos, pool_pos + k)
+                mask = np.zeros(b, bool)
+                mask[here] = True
+                state = take(state, pool_state, src, mask)
+                ctx = take(ctx, pool_ctx, src, mask)
+                episode[here] = pool_first + src[here]
+                t[here], invalid[here] = 0, False
+                pool_pos += k
+            continue  # new worlds may be done at their reset
+        if not live.any():
+            break
+        action, valid, aux = act(ctx, state, t.copy())
+        if valid is None:
+            active = live
+        else:
+            invalid |= live & ~valid
+            active = live & valid
+            if not active.any():
+                continue  # every running episode refused: they end above
+        new, info = step(state, action, active)
+        if on_step is not None:
+            on_step(state, action, aux, new, info, active)
+        env_steps += int(active.sum())
+        t += active
+        state = new
     return env_steps
 
 
 def run_episodes(env: Env, policy, seeds: Sequence[int], batch_size: int, record: bool = False,
                  progress_bar: bool = False, max_steps: int | None = None,
                  params=None) -> RolloutResult:
-    """Run one episode per seed, ``batch_size`` envs at a time (``episode_loop``; see the module
-    docstring).
+    """Run one episode per seed, ``batch_size`` envs at a time (``episode_loop``, which starts
+    the next episode in a world as soon as its episode ends; see the module docstring).
 
     Args:
       env: the environment (its task's ``max_steps`` ends episodes).
       policy: ``policy(key, state) -> (Action, valid)`` for one world.
       seeds: episode seeds (``hclm_jax.training.seeds``).
-      batch_size: envs per compiled batch (>= 1).
+      batch_size: envs stepped at once (>= 1).
       record: keep per-step observations and actions (``RolloutResult.episodes``).
       progress_bar: show a tqdm bar over episodes.
-      max_steps: cap on the steps of the loop (default: the task's ``max_steps``); episodes still
-        running at the cap end there, unsuccessful unless their progress says otherwise.
+      max_steps: cap on the steps of an episode (default: the task's ``max_steps``); episodes
+        still running at the cap end there, unsuccessful unless their progress says otherwise.
       params: if not None, ``policy`` is ``policy(params, key, state)`` and ``params`` (any
         pytree, e.g. network weights) is an argument of its compiled program, so evaluating new
         weights with the same policy function does not recompile.
@@ -291,55 +352,59 @@ def run_episodes(env: Env, policy, seeds: Sequence[int], batch_size: int, record
     if params is not None:
         params = sharding.replicate(params)  # beside worlds split over the devices
     t0 = time.perf_counter()
-    out = {k: [] for k in ("success", "length", "final_progress", "ended_invalid")}
-    episodes: list[EpisodeRecord] | None = [] if record else None
-    steps: list[dict] = []  # the current batch's host steps (record only)
+    n = len(seeds)
+    out = {"success": np.zeros(n, bool), "length": np.zeros(n, np.int32),
+           "final_progress": np.zeros(n, np.float32), "ended_invalid": np.zeros(n, bool)}
+    episodes: list[EpisodeRecord | None] | None = [None] * n if record else None
+    rows: list[list[dict]] = [[] for _ in range(batch_size)]  # each world's steps (record only)
     bar = None
     if progress_bar:
         from tqdm.auto import tqdm  # lazy: only runs that draw a bar pay for its import
 
-        bar = tqdm(total=len(seeds), desc="episodes", unit="ep")
+        bar = tqdm(total=n, desc="episodes", unit="ep")
 
-    def reset(lo, batch):
+    def reset(batch):
         reset_keys, policy_keys = episode_keys(batch)
         return comp.reset(reset_keys), sharding.shard_worlds(policy_keys)
 
     def act(policy_keys, state, t):
-        action, valid = pol(params, policy_keys, np.int32(t), state)
+        action, valid = pol(params, policy_keys, sharding.shard_worlds(t), state)
         return action, sharding.to_host(valid), None
 
+    batched = [0]
+
     def step(state, action, active):
+        batched[0] += 1
         return comp.step(state, action, sharding.shard_worlds(active)), None
 
     def on_step(state, action, _aux, new, _info, active):
-        steps.append(_host_step(state, action, new, active))
+        h = _host_step(state, action, new)
+        for w in np.nonzero(active)[0]:
+            rows[w].append({k: v[w] for k, v in h.items()})
 
-    def on_batch(lo, n, state, invalid):
+    def on_end(eps, worlds, state, invalid):
         final = sharding.to_host({"success": state.success, "steps": state.steps,
                                   "progress": state.progress})
-        success = final["success"][:n]
-        out["success"].append(success)
-        out["length"].append(final["steps"][:n].astype(np.int32))
-        out["final_progress"].append(final["progress"][:n].astype(np.float32))
-        out["ended_invalid"].append(invalid[:n] & ~success)
+        out["success"][eps] = final["success"][worlds]
+        out["length"][eps] = final["steps"][worlds]
+        out["final_progress"][eps] = final["progress"][worlds]
+        out["ended_invalid"][eps] = invalid & ~final["success"][worlds]
         if record:
-            for b in range(n):
-                episodes.append(_episode(int(seeds[lo + b]), b, steps, out,
-                                         batch_index=len(out["success"]) - 1))
-            steps.clear()
+            for e, w in zip(eps, worlds):
+                episodes[e] = _episode(int(seeds[e]), rows[w], out, int(e))
+                rows[w] = []
         if bar is not None:
-            bar.update(n)
+            bar.update(len(eps))
 
     env_steps = episode_loop(seeds, batch_size, max_steps, reset, act, step,
-                             on_step if record else None, on_batch)
+                             on_step if record else None, on_end)
     if bar is not None:
         bar.close()
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
     return RolloutResult(
-        seeds=seeds, success=cat["success"].astype(bool), length=cat["length"].astype(np.int32),
-        final_progress=cat["final_progress"].astype(np.float32),
-        ended_invalid=cat["ended_invalid"].astype(bool), episodes=episodes,
-        wall_s=time.perf_counter() - t0, env_steps=env_steps,
+        seeds=seeds, success=out["success"], length=out["length"],
+        final_progress=out["final_progress"], ended_invalid=out["ended_invalid"],
+        episodes=episodes, wall_s=time.perf_counter() - t0, env_steps=env_steps,
+        batched_steps=batched[0],
     )
 
 
@@ -349,14 +414,13 @@ def run_oracle_episodes(env: Env, seeds: Sequence[int], batch_size: int, record:
     return run_episodes(env, oracle_policy(env), seeds, batch_size, record, progress_bar, max_steps)
 
 
-def _host_step(state: EnvState, action: Action, new: EnvState, active: np.ndarray) -> dict:
-    """One step of a batch on the host: observation before, action, outcome after."""
+def _host_step(state: EnvState, action: Action, new: EnvState) -> dict:
+    """One step of the batch on the host: observation before, action, outcome after."""
     h = sharding.to_host({"rgb": state.obs.rgb, "height": state.obs.height,
                           "primitive": action.primitive, "p0": action.p0, "p1": action.p1,
                           "rot": action.rot, "reward": new.reward, "progress": new.progress,
                           "done": new.done})
     return {
-        "active": active,
         "rgb": np.asarray(h["rgb"], np.uint8),
         "height": np.asarray(h["height"]).astype(np.float16),
         "primitive": np.asarray(h["primitive"], np.int32),
@@ -372,19 +436,18 @@ def _host_step(state: EnvState, action: Action, new: EnvState, active: np.ndarra
 _STEP_FIELDS = ("rgb", "height", "primitive", "p0", "p1", "rot", "reward", "progress", "done")
 
 
-def _episode(seed: int, b: int, steps: list[dict], out: dict, batch_index: int) -> EpisodeRecord:
-    """Env ``b``'s executed steps of a batch as an ``EpisodeRecord``."""
-    rows = [s for s in steps if s["active"][b]]
+def _episode(seed: int, rows: list[dict], out: dict, index: int) -> EpisodeRecord:
+    """An episode's executed steps (``rows``, one host step each) as an ``EpisodeRecord``."""
     fields = {}
     for k in _STEP_FIELDS:
         if rows:
-            fields[k] = np.stack([s[k][b] for s in rows])
+            fields[k] = np.stack([r[k] for r in rows])
         else:
-            like = steps[0][k][b] if steps else _EMPTY[k]
+            like = _EMPTY[k]
             fields[k] = np.zeros((0,) + np.shape(like), np.asarray(like).dtype)
     return EpisodeRecord(
-        seed=seed, success=bool(out["success"][batch_index][b]), length=int(out["length"][batch_index][b]),
-        final_progress=float(out["final_progress"][batch_index][b]), **fields,
+        seed=seed, success=bool(out["success"][index]), length=int(out["length"][index]),
+        final_progress=float(out["final_progress"][index]), **fields,
     )
 
 

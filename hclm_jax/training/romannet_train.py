@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import os
 import time
 from pathlib import Path
@@ -262,22 +263,25 @@ def abstract_checkpoint(config: RoManNetRunConfig) -> dict:
 
 def evaluate(rt: Runtime, variables: dict, seeds, key: Array) -> dict:
     """Episodes on ``seeds`` with epsilon ``algo.eval_epsilon`` (0: greedy), ``num_envs`` at a
-    time (``rollout.episode_loop``, the loop of ``hrl_eval.evaluate``, with the training
-    run's compiled act and step); step t of the batch starting at ``seeds[lo]`` uses the key
-    ``fold_in(key, lo * max_steps + t)``. Returns success_rate, mean_episode_length, episodes,
+    time, each world starting the next episode when its own ends (``rollout.episode_loop``,
+    the loop of ``hrl_eval.evaluate``, with the training run's compiled act and step); the n-th
+    batched step uses the key ``fold_in(key, n)`` split over the worlds (with ``eval_epsilon``
+    0, the default, no action reads it). Returns success_rate, mean_episode_length, episodes,
     success, length, env_steps_per_s, wall_s."""
     b = rt.config.num_envs
     max_steps = int(rt.env.task.max_steps)
     eps = jnp.float32(rt.config.algo.eval_epsilon)
-    out = {"success": [], "length": []}
+    seeds = np.asarray(seeds, np.int64).reshape(-1)
+    success, length = np.zeros(len(seeds), bool), np.zeros(len(seeds), np.int64)
     t0 = time.perf_counter()
+    calls = itertools.count()
 
-    def reset(lo, batch):
+    def reset(batch):
         reset_keys, _ = rollout.episode_keys(batch)
-        return rt.reset(reset_keys), lo
+        return rt.reset(reset_keys), None
 
-    def act(lo, state, t):
-        keys = jax.random.split(jax.random.fold_in(key, lo * max_steps + t), b)
+    def act(_ctx, state, _t):
+        keys = jax.random.split(jax.random.fold_in(key, next(calls)), b)
         action, _ = rt.act(variables, keys, state, eps)
         return action, None, None
 
@@ -285,14 +289,11 @@ def evaluate(rt: Runtime, variables: dict, seeds, key: Array) -> dict:
         new, info = rt.step(state, action)
         return rt.select(jnp.asarray(active), new, state), info
 
-    def on_batch(lo, n, state, invalid):
-        out["success"].append(np.asarray(state.success)[:n])
-        out["length"].append(np.asarray(state.steps)[:n])
+    def on_end(eps, worlds, state, _invalid):
+        success[eps] = np.asarray(state.success)[worlds]
+        length[eps] = np.asarray(state.steps)[worlds]
 
-    env_steps = rollout.episode_loop(np.asarray(seeds, np.int64).reshape(-1), b, max_steps,
-                                     reset, act, step, None, on_batch)
-    success = np.concatenate(out["success"]) if out["success"] else np.zeros(0, bool)
-    length = np.concatenate(out["length"]) if out["length"] else np.zeros(0, np.int32)
+    env_steps = rollout.episode_loop(seeds, b, max_steps, reset, act, step, None, on_end)
     wall = time.perf_counter() - t0
     mean = lambda a: float(np.mean(a)) if len(a) else float("nan")  # noqa: E731
     return {"success_rate": mean(success), "mean_episode_length": mean(length),
