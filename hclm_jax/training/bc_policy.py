@@ -172,8 +172,7 @@ def load_seed_agents(checkpoint: str | os.PathLike, step: int | str = "best",
         return [(config.seed, agent, st)]
     nets = make_networks(config.network, config.bc.learning_rate)
     n = len(config.seeds)
-    abstract = jax.tree.map(lambda a: jax.ShapeDtypeStruct((n, *a.shape), a.dtype),
-                            abstract_train_state(nets))
+    abstract = abstract_train_state(nets, n)
     ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
     steps = [ckpt.resolve(ckpt.best_step(seed_metric(s)) if step == "best" else step)
              for s in config.seeds]

@@ -211,8 +211,7 @@ def _seeds_learner(config: TrainConfig, nets: Networks, init_fn: Callable | None
         return stack_seeds([init_train_state(nets, keys[i], init_fn=init_fn) for i in range(n)])
 
     def abstract():
-        return jax.tree.map(lambda a: jax.ShapeDtypeStruct((n, *a.shape), a.dtype),
-                            abstract_train_state(nets))
+        return abstract_train_state(nets, n)
 
     def agent(state):
         return TransporterAgent.from_state(config.network, state)

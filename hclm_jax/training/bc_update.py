@@ -103,11 +103,15 @@ def _traced_init(module, key, load_clip):
     return module.init(key, x) if isinstance(module, PickNet) else module.init(key, x, p)
 
 
-def abstract_train_state(nets: Networks) -> TrainState:
+def abstract_train_state(nets: Networks, n_seeds: int = 0) -> TrainState:
     """Shapes and dtypes of a train state (the restore target of a checkpoint); nothing is
-    computed or loaded."""
-    return jax.eval_shape(lambda k: init_train_state(nets, k, False, _traced_init),
-                          jax.random.key(0))
+    computed or loaded. ``n_seeds`` > 0: the seed-stacked state of a several-seed run, every
+    leaf [n_seeds, ...] (``stack_seeds``)."""
+    one = jax.eval_shape(lambda k: init_train_state(nets, k, False, _traced_init),
+                         jax.random.key(0))
+    if n_seeds <= 0:
+        return one
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct((n_seeds, *a.shape), a.dtype), one)
 
 
 def _variables(net_state: NetState) -> dict:
