@@ -4,6 +4,7 @@ A synthetic scene (4 cm blocks as targets, a wide low bowl beside them, 4 cm cub
 a task's: ``drop_clutter`` only reads the templates' geom boxes and the layout, so nothing is
 compiled and no MJCF is built.
 """
+import dataclasses
 import functools
 import math
 from types import SimpleNamespace
@@ -151,3 +152,31 @@ def test_pile_config_is_checked():
     with pytest.raises(ValueError, match="cover_prob"):
         C.ClutterConfig(cover_prob=1.5)
     assert C.ClutterConfig().layout == "column"  # every result so far used the column drop
+
+
+@pytest.mark.slow
+def test_pile_settles_in_place_on_a_real_task():
+    # cluttered-place-red-in-green, 16 cubes, the pile: after the reset's settle no cube has left
+    # the workspace, no red block has moved by more than 5 mm, and some cube rests on a red
+    # block or beside it (within 6 cm) in every scene with a red block in the workspace.
+    from hclm_jax.env import env as E
+    from hclm_jax.env import tasks as T
+    from hclm_jax import workspace as ws
+
+    cfg = T.config_with_clutter("cluttered-place-red-in-green", 16)
+    cfg = dataclasses.replace(cfg, clutter=dataclasses.replace(cfg.clutter, layout="pile"))
+    env = E.Env(T.make("cluttered-place-red-in-green", cfg))
+    task, scene = env.task, env.scene
+    keys = jax.random.split(jax.random.key(4), 2)
+    lay0 = jax.vmap(lambda k: task.init(k, scene, env._default_fields)[0])(keys)
+    st = jax.jit(jax.vmap(env.reset))(keys)
+    xpos = np.asarray(st.pstate.data.xpos)
+    cubes = xpos[:, scene.ids.body[task.clutter]]
+    red = xpos[:, scene.ids.body[task.red]]
+    red0 = np.asarray(lay0.pos)[:, task.red]
+    in_ws = np.asarray(ws.xy_in_workspace(red0[..., 0], red0[..., 1]))
+    assert np.asarray(ws.xy_in_workspace(cubes[..., 0], cubes[..., 1])).all()
+    moved = np.linalg.norm(red[..., :2] - red0[..., :2], axis=-1)
+    assert (moved[in_ws] < 0.005).all()
+    near = np.linalg.norm(cubes[:, :, None, :2] - red[:, None, :, :2], axis=-1) < 0.06
+    assert (near.sum(axis=1)[in_ws] >= 1).all()
