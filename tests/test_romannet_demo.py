@@ -158,6 +158,48 @@ def test_bc_loss_falls_on_a_fixed_batch_and_not_with_the_gradient_zeroed(small, 
     jax.tree_util.tree_map(np.testing.assert_array_equal, frozen.params, state.params)
 
 
+def test_a_romannet_bc_run_trains_validates_tests_and_keeps_its_best_step(small, tmp_path,
+                                                                          monkeypatch):
+    """``run_experiment`` of ``--method romannet-bc`` through ``bc_train``'s loop (demos replaced
+    by two synthetic transitions, episodes by a fake evaluator that reads the weights): 4
+    updates, validations at steps 2 and 4, the test of the best step, results.json and a
+    loadable option. (Session 16: the several-seed loop's ``config.run_seeds`` had broken every
+    romannet-bc run with an AttributeError that no test reached.)"""
+    from hclm_jax.training import bc_train
+
+    cfg, state = small
+    cfg = dataclasses.replace(cfg, steps=4, batch_size=1, log_every=2, eval_every=2,
+                              eval_episodes=2, test_episodes=3, compare_untrained=False)
+    rng = np.random.default_rng(2)
+    data = {"rgb": rng.integers(0, 255, (2, 320, 160, 3)).astype(np.uint8),
+            "height": rng.uniform(0, 0.05, (2, 320, 160)).astype(np.float16),
+            "p0": np.array([[100, 60], [150, 80]], np.int32),
+            "p1": np.array([[200, 90], [250, 40]], np.int32), "rot": np.array([7, 20], np.int32)}
+    monkeypatch.setattr(rbt, "init_state", lambda config, key: state)  # NumPy-drawn nets
+    monkeypatch.setattr(bc_train, "load_or_collect_demos", lambda *a, **k: None)
+    monkeypatch.setattr(bc_train, "transitions_from_dataset", lambda *a, **k: data)
+    seen = []
+
+    def fake_eval(agent, seeds):
+        assert isinstance(agent, romannet_option.GRConvNetAgent)
+        seen.append(len(seeds))
+        leaf = np.asarray(max(jax.tree.leaves(agent.variables), key=np.size), np.float64)
+        return {"success_rate": float(np.abs(leaf).mean()), "mean_length": 1.0,
+                "episodes": len(seeds)}
+
+    res = rbt.run_experiment(cfg, tmp_path / "run", tmp_path / "demos", progress=False,
+                             evaluator_factory=lambda task, batch: fake_eval)
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["method"] == "romannet-bc" and saved["steps_done"] == 4
+    assert seen[:2] == [2, 2] and seen[-1] == 3 and saved["test_episodes"] == 3
+    assert saved["best_step"] in (2, 4) and res["test_success_rate"] == saved["test_success_rate"]
+    agent, _, step = rbt.load_agent(tmp_path / "run", "best")
+    assert step == saved["best_step"]
+    assert fake_eval(agent, [0])["success_rate"] == pytest.approx(saved["test_success_rate"])
+    trained = jax.tree.leaves(agent.variables)
+    assert any(not np.array_equal(a, b) for a, b in zip(trained, jax.tree.leaves(state.params)))
+
+
 def _write_bc_config(root, method, task):
     (root / "checkpoints").mkdir(parents=True)
     (root / "checkpoints" / "config.json").write_text(json.dumps(

@@ -96,6 +96,17 @@ class RoManNetBCConfig:
         self.algo  # RoManNetConfig's checks of network and place_rotations
 
     @property
+    def seeds(self) -> tuple[int, ...]:
+        """Always (): one seed per run (``bc_train`` reads ``TrainConfig.seeds``; several seeds
+        in one run are built for the Transporter nets only)."""
+        return ()
+
+    @property
+    def run_seeds(self) -> tuple[int, ...]:
+        """The seeds this run trains: ``(seed,)`` (as ``TrainConfig.run_seeds``)."""
+        return (self.seed,)
+
+    @property
     def algo(self) -> rm.RoManNetConfig:
         """The nets' ``RoManNetConfig`` (GR-ConvNet, view shape, place bins; RL fields unused)."""
         h, w = workspace.IMAGE_SHAPE
