@@ -225,18 +225,9 @@ def _evaluate_hclm(args) -> int:
               "HCLM run keeps its own env and scene settings (task.* may be set)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    try:
-        if args.settings:
-            from hclm_jax.env import tasks
-
-            task_cfg = _roots(args)["task"]
-            out = hrl_train.evaluate_run(args.checkpoint, tasks.make(args.task, task_cfg),
-                                         args.episodes, args.step, args.split)
-            cluttered = args.task.startswith(tasks.CLUTTERED_PREFIX)
-            out["n_additional"] = int(task_cfg.clutter.n_additional) if cluttered else 0
-        else:
-            out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
-                                         args.split, args.n_additional)
+    try:  # the run's own task settings, then --set task.*, then --n-additional
+        out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
+                                     args.split, args.n_additional, task_settings=args.settings)
     except checkpoints.CheckpointError as e:
         _error(e)
         return 1

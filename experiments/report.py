@@ -80,6 +80,7 @@ METHOD_NAMES = {"pp-only": "Pick&Place-only", "pp-random-push": "Pick&Place+Rand
                                             "two-stream option (ours, not the paper's)",
                 "hclm": "HCLM"}
 CLUTTERED = "cluttered-"
+DEFAULT_LAYOUT = "column"  # ClutterConfig.layout's default; "pile" rows are labelled
 # Methods whose run is a pick&place option trained by BC (``romannet_bc_train.BC_METHODS``;
 # romannet-bc: RoManNet-demo's pick and place GR-ConvNets, ours to measure).
 BC_METHODS = ("transporter", "two-stream", "romannet-bc")
@@ -122,14 +123,42 @@ def _labels(d: dict) -> dict:
             "option_kind": _option_kind(d), "clip": d.get("clip_weights_used")}
 
 
+def _task_setting(d: dict, key: str):
+    """The last ``task.KEY=VALUE`` value (a string) among a result's task settings (an HCLM
+    run's or evaluation's ``task_settings``, ``experiments.evaluate --set``'s ``settings``), or
+    None."""
+    value = None
+    for setting in [*(d.get("task_settings") or []), *(d.get("settings") or [])]:
+        k, _, v = str(setting).partition("=")
+        if k.strip() == f"task.{key}":
+            value = v.strip()
+    return value
+
+
+def _layout(d: dict):
+    """The grey cubes' layout (``ClutterConfig.layout``) of a cluttered result: ``column`` (the
+    default drop) unless its settings say ``task.clutter.layout=...``; None for clean tasks."""
+    if not str(d.get("task", "")).startswith(CLUTTERED):
+        return None
+    return _task_setting(d, "clutter.layout") or DEFAULT_LAYOUT
+
+
+def _scene(r) -> str:
+    """A record's layout label for a table cell: empty for the default column drop."""
+    layout = r.get("layout")
+    return "" if layout in (None, DEFAULT_LAYOUT) else f", {layout} layout"
+
+
 def _n_additional(d: dict):
     """Grey cubes of the scene a result was measured in: the evaluate JSON's ``n_additional``,
-    else the run's ``task.clutter.n_additional`` setting, else the default 6 (cluttered tasks;
-    None for clean ones)."""
+    else a ``task.clutter.n_additional`` task setting, else the run config's task clutter, else
+    the default 6 (cluttered tasks; None for clean ones)."""
     if not str(d.get("task", "")).startswith(CLUTTERED):
         return None
     if d.get("n_additional") is not None:
         return int(d["n_additional"])
+    if _task_setting(d, "clutter.n_additional") is not None:
+        return int(_task_setting(d, "clutter.n_additional"))
     clutter = (((d.get("config") or {}).get("task") or {}).get("clutter") or {})
     return int(clutter.get("n_additional", TRAINED_ADDITIONAL))
 
@@ -137,7 +166,7 @@ def _n_additional(d: dict):
 def collect_runs(roots) -> list[dict]:
     """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
     "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip",
-    "n_additional"} of every results/evaluate JSON found (evaluations of BC options and of
+    "n_additional", "layout"} of every results/evaluate JSON found (evaluations of BC options and of
     HCLM runs, ``experiments.evaluate``)."""
     out = []
     for root in roots:
@@ -153,7 +182,8 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "option": d.get("pick_place_option"),
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
-                            "n_additional": _n_additional(d), **_seeds(d), **_labels(d)})
+                            "n_additional": _n_additional(d), "layout": _layout(d),
+                            **_seeds(d), **_labels(d)})
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
@@ -165,7 +195,8 @@ def collect_runs(roots) -> list[dict]:
                             "length": d.get("mean_length", d.get("mean_episode_length")),
                             "episodes": d.get("episodes"), "device": d.get("device"),
                             "wall_s": d.get("wall_time_s"), "path": str(path),
-                            "n_additional": _n_additional(d), **_labels(d)})
+                            "n_additional": _n_additional(d), "layout": _layout(d),
+                            **_labels(d)})
     return out
 
 
@@ -226,7 +257,7 @@ def table_cluttered(runs) -> list[str]:
             if not mine:
                 lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | - | |")
             for r in mine:
-                note = _note(r, f"option {r['option_kind']}, CLIP {_clip(r)}, ")
+                note = _note(r, f"option {r['option_kind']}, CLIP {_clip(r)}{_scene(r)}, ")
                 lines.append(f"| {task} | {name} | {paper[0]} / {paper[1]:.2f} | "
                              f"{_success(r)} / {_num(r['length'])} | {note} |")
     return lines
@@ -255,14 +286,16 @@ def table_ablations(runs, paper_scale: bool = True) -> list[str]:
                  "| task | preset, option, CLIP | method | paper | ours | episodes, device, run |",
                  "| --- | --- | --- | --- | --- | --- |"]
     trained = [r for r in runs if r["method"] in ABLATION_NAMES and r["kind"] == "train"]
-    groups = sorted({(r["task"], r["preset"], r["option_kind"], _clip(r)) for r in trained})
+    groups = sorted({(r["task"], r["preset"], r["option_kind"], _clip(r) + _scene(r))
+                     for r in trained})
     if paper_scale:
         groups = [None]
     for g in groups:
         for method, name in ABLATION_NAMES.items():
             paper = PAPER_TABLE_IV[method]
             mine = [r for r in trained if r["method"] == method
-                    and (g is None or (r["task"], r["preset"], r["option_kind"], _clip(r)) == g)]
+                    and (g is None or (r["task"], r["preset"], r["option_kind"],
+                                       _clip(r) + _scene(r)) == g)]
             cells = f"{paper[0]} / {paper[1]:.2f}"
             if g is not None:
                 head = f"| {g[0]} | {g[1]}, option {g[2]}, CLIP {g[3]} | {name} | {cells} |"
@@ -272,20 +305,20 @@ def table_ablations(runs, paper_scale: bool = True) -> list[str]:
                 lines.append(f"{head} - | |")
             for r in mine:
                 where = (f"{r['episodes']}, {r['device']}, `{r['path']}`" if g is not None else
-                         f"{r['task']}, {r['episodes']}, {r['device']}, `{r['path']}`")
+                         f"{r['task']}{_scene(r)}, {r['episodes']}, {r['device']}, `{r['path']}`")
                 lines.append(f"{head} {_success(r)} / {_num(r['length'])} | {where} |")
     return lines
 
 
 def _generalization_rows(runs) -> dict:
-    """{(task, method, preset, option kind, CLIP): {n_additional: record}} of the method and
-    label groups measured at more than the trained 6 grey cubes; per cube count the record with
+    """{(task, method, preset, option kind, CLIP, layout label): {n_additional: record}} of the
+    method and label groups measured at more than the trained 6 grey cubes; per cube count the record with
     the most episodes (ties: the last path)."""
     groups: dict = {}
     for r in sorted(runs, key=lambda r: r["path"]):
         if r.get("n_additional") is None:
             continue
-        key = (r["task"], str(r["method"]), r["preset"], r["option_kind"], _clip(r))
+        key = (r["task"], str(r["method"]), r["preset"], r["option_kind"], _clip(r), _scene(r))
         cell = groups.setdefault(key, {})
         old = cell.get(r["n_additional"])
         if old is None or (r["episodes"] or 0) >= (old["episodes"] or 0):
@@ -303,8 +336,7 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
         lines = ["## Generalization to more grey cubes (paper Table III)", "",
                  "Success % with 6..16 grey cubes, every policy trained with 6; paper = "
                  "cluttered-stack-block-pyramid in PyBullet; ours: task in the first column. "
-                 "Our clutter drop throws more cubes off the targets as the count grows "
-                 "(docs/results.md, session 12), so our columns do not measure harder clutter.",
+                 + LAYOUT_NOTE,
                  "",
                  "| task | method | source " + head, "| --- | --- | ---" + " |" + sep]
         for method, name in METHOD_NAMES.items():
@@ -314,17 +346,22 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
     else:
         lines = ["## Generalization to more grey cubes below paper scale", "",
                  "Success % with 6..16 grey cubes, every policy trained with 6 (same test seeds "
-                 "per column); not comparable with the paper's Table III. Our clutter drop "
-                 "throws more cubes off the targets as the count grows (docs/results.md, session "
-                 "12), so these columns do not measure harder clutter.", "",
+                 "per column); not comparable with the paper's Table III. " + LAYOUT_NOTE, "",
                  "| task | method | preset, option, CLIP " + head, "| --- | --- | ---" + " |" + sep]
-    for (task, method, preset, option, clip), cell in sorted(groups.items()):
+    for (task, method, preset, option, clip, scene), cell in sorted(groups.items()):
         cells = " | ".join(_pct(cell[n]["success"]) if n in cell else "-"
                            for n in ADDITIONAL_BLOCKS)
         name = METHOD_NAMES.get(method, method)
-        src = "ours" if paper_scale else f"{preset}, option {option}, CLIP {clip}"
+        src = f"ours{scene}" if paper_scale else f"{preset}, option {option}, CLIP {clip}{scene}"
         lines.append(f"| {task} | {name} | {src} | {cells} |")
     return lines
+
+
+LAYOUT_NOTE = ("Rows without a layout label use the default column drop, which throws more "
+               "cubes off the targets as the count grows (docs/results.md, session 12): those "
+               "columns do not measure harder clutter. Rows labelled pile layout "
+               "(`--set task.clutter.layout=pile`) build the cubes round and on the targets, "
+               "so clutter grows with the count (docs/results.md, session 15).")
 
 
 def table_bc(runs) -> list[str]:
@@ -390,7 +427,7 @@ def table_small_scale(runs) -> list[str]:
                   key=lambda r: (r["task"], str(r["method"]), r["path"]))
     for r in rows:
         note = _note(r)
-        lines.append(f"| {r['task']} | {r['method']} | {r['preset']} | {r['option_kind']} | "
+        lines.append(f"| {r['task']}{_scene(r)} | {r['method']} | {r['preset']} | {r['option_kind']} | "
                      f"{_clip(r)} | {_success(r)} | {_num(r['length'])} | {note} |")
     return lines
 

@@ -111,8 +111,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of the run's typed config after the preset and the flags "
                         "above, dotted: BC e.g. bc.learning_rate=3e-4, steps=3000; HCLM e.g. "
-                        "train.hrl.replay.batch_size=8, train.hrl.gamma=0.9 (repeatable; "
-                        "--list-settings prints every key)")
+                        "train.hrl.replay.batch_size=8, train.hrl.gamma=0.9, and the task's own "
+                        "config, e.g. task.clutter.layout=pile (repeatable; --list-settings "
+                        "prints every key)")
     p.add_argument("--list-settings", action="store_true",
                    help="print the settable keys of this --method's config and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -187,7 +188,13 @@ def _check_settings(p: argparse.ArgumentParser, args) -> None:
     except hclm_overrides.OverrideError as e:
         p.error(f"--set: {e}")
     if args.list_settings:
-        print("\n".join(hclm_overrides.field_paths(cfg)))
+        paths = hclm_overrides.field_paths(cfg)
+        if args.method not in BC_METHODS + RL_METHODS:
+            from hclm_jax.env import tasks  # HCLM runs also take the task's own settings
+
+            paths = [x for x in paths if not x.startswith("task_settings")] + \
+                hclm_overrides.field_paths({"task": tasks.default_config(args.task)})
+        print("\n".join(paths))
         p.exit(0)
 
 
@@ -250,7 +257,7 @@ def _hrl_config(args, pick_place_checkpoint):
                              validation_episodes=args.eval_episodes,
                              learning_rate=args.learning_rate,
                              **hrl_train.ABLATIONS.get(args.ablation, {}))
-    return hclm_overrides.apply(hrl_train.as_method(cfg, args.method), args.settings)
+    return hrl_train.with_settings(hrl_train.as_method(cfg, args.method), args.settings, args.task)
 
 
 def _romannet_config(args):

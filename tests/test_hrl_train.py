@@ -113,6 +113,65 @@ def test_methods_and_ablation_names():
         assert hrl_train.method_name(hrl_train.with_hrl(cfg, **hrl_train.ABLATIONS[name])) == want
 
 
+def test_task_settings_go_to_the_task_and_the_checkpoint():
+    from hclm_jax import overrides
+
+    task = "cluttered-place-red-in-green"
+    cfg = hrl_train.preset_config("small")
+    assert cfg.task_settings == () and "task_settings" not in cfg.checkpoint_config()
+    set_ = hrl_train.with_settings(cfg, ["task.clutter.layout=pile", "seed=3"], task)
+    assert set_.task_settings == ("task.clutter.layout=pile",) and set_.seed == 3
+    assert set_.checkpoint_config()["task_settings"] == ["task.clutter.layout=pile"]
+    assert checkpoints.from_jsonable(hrl_train.HCLMConfig, checkpoints.to_jsonable(set_)) == set_
+    clutter = hrl_train.task_config(task, set_, n_additional=12).clutter
+    assert clutter.layout == "pile" and clutter.n_additional == 12
+    assert hrl_train.task_config(task, cfg).clutter.layout == "column"
+    for bad, match in ((["task.clutter.layout=heap"], "layout"), (["task.nope=1"], "task.nope")):
+        with pytest.raises(overrides.OverrideError, match=match):
+            hrl_train.with_settings(cfg, bad, task)
+    with pytest.raises(ValueError, match="task_settings"):
+        hrl_train.HCLMConfig(train=cfg.train, obs_stride=4, task_settings=("clutter.layout=pile",))
+
+
+class _Built(Exception):
+    """Raised by a stand-in ``_runtime_for``: the task a run or an evaluation would build."""
+
+
+def _capture_task(*args, **_):
+    raise _Built(args[0])
+
+
+def test_named_task_is_built_with_the_settings(tmp_path, monkeypatch):
+    """run_hclm builds a named task from ``task_settings``, evaluate_run rebuilds it from the
+    saved config with ``n_additional`` on top, and a Task object with settings is refused.
+    (No episode runs: the runtime is replaced by one that reports the task it was given.)"""
+    from hclm_jax.training import hrl_eval
+
+    task = "cluttered-place-red-in-green"
+    cfg = hrl_train.with_settings(_config(), ["task.clutter.layout=pile"], task)
+    monkeypatch.setattr(hrl_train, "_runtime_for", _capture_task)
+    with pytest.raises(_Built) as built:
+        hrl_train.run_hclm(task, cfg, tmp_path / "run", pick_place_policy="oracle")
+    trained = built.value.args[0]
+    assert trained.name == task and trained.config.clutter.layout == "pile"
+    assert trained.config.clutter.n_additional == hrl_train.task_config(task, _config()).clutter.n_additional
+    with pytest.raises(ValueError, match="task_settings"):
+        hrl_train.run_hclm(_TASK, cfg, tmp_path / "run2", pick_place_policy="oracle")
+    monkeypatch.setattr(hrl_eval, "load_run", lambda run_dir, name, step: (
+        None, cfg, {"step": 1}, name or task, "oracle", "oracle"))
+    monkeypatch.setattr(hrl_eval, "_runtime_for", _capture_task)
+    with pytest.raises(_Built) as built:
+        hrl_train.evaluate_run(tmp_path / "run", n_additional=14)
+    tested = built.value.args[0].config.clutter
+    assert tested.layout == "pile" and tested.n_additional == 14
+    # experiments.evaluate --set task.*: after the run's settings and --n-additional
+    with pytest.raises(_Built) as built:
+        hrl_train.evaluate_run(tmp_path / "run", n_additional=14, task_settings=[
+            "task.clutter.cover_prob=1.0", "task.clutter.n_additional=10"])
+    tested = built.value.args[0].config.clutter
+    assert (tested.layout, tested.cover_prob, tested.n_additional) == ("pile", 1.0, 10)
+
+
 def test_missing_option_says_how_to_train_it(tmp_path):
     with pytest.raises(ValueError, match="--task block-insertion --method two-stream"):
         hrl_train.run_hclm("cluttered-block-insertion", _config(), tmp_path / "run")

@@ -128,6 +128,43 @@ def test_report_generalization_table_places_cpu_rows_apart(tmp_path):
         "| cluttered-place-red-in-green | Pick&Place-only | cpu, option bc, CLIP no | - | - | 20 | - | - | - |"]
 
 
+def test_report_keeps_pile_layout_rows_apart_and_labelled(tmp_path):
+    """Runs and evaluations on the pile layout (an HCLM run's ``task_settings``, evaluate's
+    ``--set``) are their own generalization rows, labelled, never merged with column-drop rows
+    of the same method and labels; a task setting of the cube count is read as the count."""
+    runs = tmp_path / "runs"
+    task = "cluttered-place-red-in-green"
+    labels = {"preset": "cpu", "scale": "cpu", "pick_place_option_kind": "bc",
+              "clip_weights_used": False}
+    pile = ["task.clutter.layout=pile"]
+    _write(runs / "hclm-pile" / "results.json",
+           {"task": task, "method": "hclm", "test_success_rate": 0.5, "task_settings": pile,
+            "test_mean_episode_length": 6.0, "test_episodes": 100, "device": "cpu",
+            "pick_place_option": "bc two-stream x (step 500)", **labels})
+    _write(runs / "hclm-pile" / "evaluate-clutter16.json",  # evaluate_run: the run's settings
+           {"task": task, "trained_on": task, "method": "hclm", "n_additional": 16,
+            "task_settings": pile, "epoch": 3, "success_rate": 0.25, "mean_episode_length": 8.0,
+            "episodes": 100, "device": "cpu", **labels})
+    _write(runs / "hclm" / "evaluate-clutter16.json",  # the column drop, same labels
+           {"task": task, "trained_on": task, "method": "hclm", "n_additional": 16, "epoch": 3,
+            "success_rate": 0.65, "mean_episode_length": 6.0, "episodes": 100, "device": "cpu",
+            **labels})
+    _write(runs / "option" / "evaluate-pile12.json",  # Pick&Place-only, --set only
+           {"task": task, "trained_on": "place-red-in-green", "method": "two-stream",
+            "policy": "option", "n_additional": None,
+            "settings": ["task.clutter.layout=pile", "task.clutter.n_additional=12"],
+            "success_rate": 0.3, "mean_length": 8.5, "episodes": 100, "device": "cpu", **labels})
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
+    gen_cpu = out.read_text().split("## Generalization to more grey cubes below paper scale")[1]
+    rows = [l for l in gen_cpu.splitlines() if l.startswith(f"| {task}")]
+    assert rows == [
+        f"| {task} | HCLM | cpu, option bc, CLIP no | - | - | - | - | - | 65 |",
+        f"| {task} | HCLM | cpu, option bc, CLIP no, pile layout | 50 | - | - | - | - | 25 |",
+        f"| {task} | Pick&Place-only | cpu, option bc, CLIP no, pile layout | - | - | - | 30 | - | - |"]
+    assert "pile layout" in gen_cpu.split("|")[0]  # the table's note says what the label means
+
+
 def test_report_prints_mean_and_std_of_a_several_seed_bc_run(tmp_path):
     """A ``--seeds`` BC run (results.json with ``per_seed``) shows mean ± std over its seeds."""
     runs = tmp_path / "runs"

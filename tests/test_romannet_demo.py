@@ -175,7 +175,8 @@ def test_a_romannet_bc_run_trains_validates_tests_and_keeps_its_best_step(small,
             "height": rng.uniform(0, 0.05, (2, 320, 160)).astype(np.float16),
             "p0": np.array([[100, 60], [150, 80]], np.int32),
             "p1": np.array([[200, 90], [250, 40]], np.int32), "rot": np.array([7, 20], np.int32)}
-    monkeypatch.setattr(rbt, "init_state", lambda config, key: state)  # NumPy-drawn nets
+    # NumPy-drawn nets, copied: the loop donates its state, and the module's fixture is shared.
+    monkeypatch.setattr(rbt, "init_state", lambda config, key: jax.tree.map(jnp.copy, state))
     monkeypatch.setattr(bc_train, "load_or_collect_demos", lambda *a, **k: None)
     monkeypatch.setattr(bc_train, "transitions_from_dataset", lambda *a, **k: data)
     seen = []

@@ -68,6 +68,10 @@ class HCLMConfig:
         (the Pick&Place-only baseline, paper Table II) on the same test episodes; results.json
         gets ``pick_place_only_*`` and the summary sentence compares the two. Ours; on in the
         ``cpu`` preset.
+      task_settings: ``task.*`` overrides (``hclm_jax.overrides``) of the task's default config
+        for training, validation, test and ``evaluate_run``, e.g. ``("task.clutter.layout=pile",)``;
+        ``experiments.train --set task.KEY=VALUE`` puts them here. Default (): the task as
+        registered. Part of the checkpoint's identity (a resume must use the same).
     """
 
     train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
@@ -80,8 +84,12 @@ class HCLMConfig:
     time_budget_s: float = 0.0
     preset: str = "custom"
     compare_pick_place_only: bool = False
+    task_settings: tuple[str, ...] = ()
 
     def __post_init__(self):
+        check.require(self, "task_settings", all(
+            isinstance(x, str) and x.startswith("task.") and "=" in x for x in self.task_settings),
+            "task.KEY=VALUE strings")
         check.instance_of(self, "preset", str)
         check.boolean(self, "compare_pick_place_only")
         check.one_of(self, "option_network", OPTION_NETWORKS)
@@ -123,6 +131,8 @@ class HCLMConfig:
         d.pop("time_budget_s")
         d.pop("preset")
         d.pop("compare_pick_place_only")
+        if not self.task_settings:
+            d.pop("task_settings")  # runs written before the field existed resume
         return d
 
 
@@ -192,6 +202,34 @@ def with_hrl(config: HCLMConfig, **hrl_overrides) -> HCLMConfig:
     kw = {k: v for k, v in hrl_overrides.items() if v is not None}
     return dataclasses.replace(config, train=dataclasses.replace(
         config.train, hrl=dataclasses.replace(config.train.hrl, **kw)))
+
+
+def task_config(task_name: str, config: HCLMConfig, n_additional: int | None = None):
+    """The task config of a run: the task's default with ``config.task_settings`` applied, then
+    ``n_additional`` grey cubes if given (``tasks.config_with_clutter``). Raises
+    ``overrides.OverrideError`` (a ValueError) for a setting the task's config cannot take."""
+    from hclm_jax import overrides
+
+    cfg = overrides.apply({"task": tasks.default_config(task_name)},
+                          list(config.task_settings))["task"]
+    if n_additional is None:
+        return cfg
+    base = tasks.config_with_clutter(task_name, n_additional)  # checks cluttered, raises if not
+    return dataclasses.replace(cfg, clutter=dataclasses.replace(
+        cfg.clutter, n_additional=base.clutter.n_additional))
+
+
+def with_settings(config: HCLMConfig, settings, task_name: str) -> HCLMConfig:
+    """``config`` with ``--set`` settings: ``task.*`` ones join ``task_settings`` (checked
+    against ``task_name``'s config), the others override HCLMConfig fields. Raises
+    ``overrides.OverrideError`` naming the bad key."""
+    from hclm_jax import overrides
+
+    settings = list(settings)
+    on_task = [x for x in settings if overrides.split(x)[0].split(".")[0] == "task"]
+    config = dataclasses.replace(config, task_settings=(*config.task_settings, *on_task))
+    task_config(task_name, config)  # a bad task setting fails here, before any work
+    return overrides.apply(config, [x for x in settings if x not in on_task])
 
 
 def config_from_checkpoint(directory) -> HCLMConfig:

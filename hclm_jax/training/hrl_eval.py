@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import sharding
+from hclm_jax import overrides, sharding
 from hclm_jax.algorithms import exploration, hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
 from hclm_jax.env.env import PICK_PLACE, PUSH
@@ -26,7 +26,8 @@ from hclm_jax.training import checkpoints
 from hclm_jax.training import seeds as seeds_lib
 
 from hclm_jax.training.hclm_config import (BEST_METRIC, ORACLE, RESULTS_FILE, HCLMConfig,
-                                           clean_task_name, config_from_checkpoint, method_name)
+                                           clean_task_name, config_from_checkpoint, method_name,
+                                           task_config)
 from hclm_jax.training.hrl_runtime import Array, _resolve_pick_place, _runtime_for, _Runtime
 
 # -- evaluation ------------------------------------------------------------------------------------
@@ -188,7 +189,7 @@ def load_run(run_dir: str | os.PathLike, task_name: str | None = None, step: int
 
 def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None, episodes: int = 100,
                  step: int | str = "best", split: str = "test",
-                 n_additional: int | None = None) -> dict:
+                 n_additional: int | None = None, task_settings=()) -> dict:
     """Greedy evaluation of a saved HCLM run, e.g. on more clutter (paper Table III).
 
     Args:
@@ -201,6 +202,9 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
       split: "test" or "validation".
       n_additional: grey cubes in the scene (``ClutterConfig.n_additional``, 6..16; default:
         the task's default). The paper trains with 6 and tests 6..16.
+      task_settings: more ``task.KEY=VALUE`` settings (``experiments.evaluate --set``), applied
+        after the run's own ``HCLMConfig.task_settings`` and ``n_additional`` (as the CLI's
+        ``--set`` comes after ``--n-additional`` for BC options).
     Returns:
       ``evaluate``'s dict plus task, method (``method_name``), n_additional, epoch,
       pick_place_option, and the run's labels from its ``results.json`` (trained_on: the run's
@@ -217,11 +221,16 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
     if n_additional is not None and (task_obj is not None or not cluttered):
         raise ValueError("n_additional applies to named cluttered tasks only")
+    if task_settings and task_obj is not None:
+        raise ValueError("task_settings apply to a task given by name, not to a Task object")
+    scene_settings = (*config.task_settings, *task_settings)
     if task_obj is not None:
         task, n_cubes = task_obj, None
-    else:
-        task_cfg = tasks.config_with_clutter(task_name, n_additional)
-        task = task_name if n_additional is None else tasks.make(task_name, task_cfg)
+    else:  # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
+        task_cfg = overrides.apply({"task": task_config(task_name, config, n_additional)},
+                                   list(task_settings))["task"]
+        plain = n_additional is None and not scene_settings
+        task = task_name if plain else tasks.make(task_name, task_cfg)
         n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
     rt = _runtime_for(task, config, policy)
     split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
@@ -230,5 +239,6 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     labels = {k: saved.get(k) for k in ("preset", "scale", "pick_place_option_kind",
                                         "clip_weights_used")}
     return {"task": task_name, "trained_on": saved["task"], "method": method_name(config, option),
+            "task_settings": list(scene_settings),
             "n_additional": n_cubes, "epoch": int(meta["step"]), "pick_place_option": option,
             **labels, **ev}

@@ -51,7 +51,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import overrides as overrides_lib
 from hclm_jax import sharding
 from hclm_jax.algorithms import hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
@@ -65,7 +64,8 @@ from hclm_jax.training import seeds as seeds_lib
 from hclm_jax.training.hclm_config import (ABLATIONS, as_method, BEST_METRIC, clean_task_name,
                                            config_from_checkpoint, CPU_EPISODES_PER_EPOCH,
                                            CPU_EPOCHS, CPU_LEARNING_RATE, CPU_OBS_STRIDE,
-                                           HCLMConfig, HRL_METHODS, method_name,
+                                           HCLMConfig, HRL_METHODS, method_name, task_config,
+                                           with_settings,
                                            OPTION_METHOD, OPTION_NETWORKS, ORACLE,
                                            preset_config, RESULTS_FILE, with_hrl)
 from hclm_jax.training.hrl_runtime import (_episode_keys, _resolve_pick_place, _runtime_for,
@@ -89,7 +89,7 @@ __all__ = [  # re-exported and own names
     "dlan_to_env_pixel", "dlan_view", "evaluate", "evaluate_run", "is_hclm_checkpoint", "load_run",
     "load_train_state", "make_buffer", "method_name", "policy_step", "preset_config", "run_hclm",
     "run_pipeline", "sampled_update", "static_train_config", "store", "store_and_update",
-    "to_batch", "transition_spec", "valued_option", "with_hrl"]
+    "task_config", "to_batch", "transition_spec", "valued_option", "with_hrl", "with_settings"]
 
 
 # -- the loop --------------------------------------------------------------------------------------
@@ -124,7 +124,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
 
     Args:
       task_name: ``hclm_jax.env.tasks.names()`` entry (normally ``cluttered-...``), or a
-        ``Task`` object (tests).
+        ``Task`` object (tests). A name is built with ``config.task_settings`` (``task_config``);
+        a Task object with task settings is refused (ValueError).
       config: ``HCLMConfig`` (``preset_config``).
       run_dir: writes ``metrics.jsonl``, ``checkpoints/`` and ``results.json`` here.
       pick_place_policy: the frozen pick&place option ``(key, state) -> (Action, valid)`` for one
@@ -146,6 +147,14 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     t_start = time.perf_counter()
     task_obj = task_name if isinstance(task_name, Task) else None
     task_name = task_obj.name if task_obj is not None else task_name
+    if task_obj is not None and config.task_settings:
+        raise ValueError(f"task_settings {list(config.task_settings)} apply to a task given by "
+                         "name; a Task object comes configured already (build it with the "
+                         "settings, or pass the name)")
+    if task_obj is None and config.task_settings:
+        from hclm_jax.env import tasks
+
+        task_obj = tasks.make(task_name, task_config(task_name, config))
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     policy_obj, option_name = _resolve_pick_place(task_name, config, pick_place_policy)
@@ -264,6 +273,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     ts_cfg = config.train.dlan.two_stream
     results = {
         "task": task_name, "method": method_name(config, option_name),
+        "task_settings": list(config.task_settings),
         "preset": config.preset, "scale": presets.scale_of(config.preset),
         "pick_place_option_kind": "oracle" if option_name.startswith(ORACLE) else "bc",
         "test_success_rate": test["success_rate"],
@@ -350,7 +360,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
         BC default).
       bc_time_budget_s: ``TrainConfig.time_budget_s`` of the BC run, if one is trained.
       settings: dotted ``KEY=VALUE`` overrides of the HCLM config (``hclm_jax.overrides``,
-        ``experiments.train --set``), applied last.
+        ``experiments.train --set``), applied last; ``task.*`` ones go to
+        ``HCLMConfig.task_settings`` (``with_settings``).
       overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
         ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq``, ``high_level``,
         ``learning_rate`` (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
@@ -385,5 +396,5 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
     if overrides:
         raise ValueError(f"unknown overrides {sorted(overrides)}")
     cfg = preset_config(preset, pick_place_checkpoint, clip_weights, progress=progress, **top)
-    cfg = overrides_lib.apply(as_method(with_hrl(cfg, **hrl_kw), method), settings)
+    cfg = with_settings(as_method(with_hrl(cfg, **hrl_kw), method), settings, task_name)
     return run_hclm(task_name, cfg, run_dir or f"runs/{task_name}-{method}", resume=resume)
