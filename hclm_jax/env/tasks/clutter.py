@@ -307,8 +307,9 @@ def _pile(key, scene: Scene, lay: L.Layout, targets, clutter, which, fallback_xy
         d_o = jnp.linalg.norm(cand_xy[:, None] - opos[None, :, :2], axis=-1)  # [S, O]
         below_top = (cand_z[:, None] - h) < o_top[None]
         ok &= ~jnp.any((d_o < o_reach[None]) & below_top & o_in[None] & ~own, axis=1)
+        prev = (jnp.stack(xs), jnp.stack(zs)) if i else (None, None)  # earlier cubes [i, 2], [i]
         if i:
-            pxy, pz = jnp.stack(xs), jnp.stack(zs)
+            pxy, pz = prev
             d_c = jnp.linalg.norm(cand_xy[:, None] - pxy[None], axis=-1)  # [S, i]
             aligned = ((which[:i] == t) & jnp.stack(slotted))[None]
             # One pile's slotted cubes are turned alike (yaw within +- the jitter): they may come
@@ -317,7 +318,6 @@ def _pile(key, scene: Scene, lay: L.Layout, targets, clutter, which, fallback_xy
             ok &= ~jnp.any((d_c < lim) & (jnp.abs(cand_z[:, None] - pz[None]) < 2 * h), axis=1)
         has = jnp.any(ok)
         j = jnp.argmax(ok)
-        prev = (jnp.stack(xs), jnp.stack(zs)) if i else (None, None)
         z_fb = _column_height(fallback_xy[i], base_z[i], *prev, config.spacing)
         xs.append(jnp.where(has, cand_xy[j], fallback_xy[i]))
         zs.append(jnp.where(has, cand_z[j], z_fb))
