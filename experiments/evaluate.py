@@ -34,8 +34,9 @@ generalization test of the paper's Table III (trained with 6).
 ``--set`` changes the evaluation env, dotted: ``task.*`` (the task's config, after
 ``--n-additional``: ``--n-additional 8`` is ``--set task.clutter.n_additional=8``), ``env.*``
 (``EnvConfig``) and ``scene.*`` (``SceneConfig``); ``--list-settings`` prints every key. An HCLM
-run keeps its own env and scene settings and takes ``task.*`` only. The settings are recorded in
-the JSON.
+run keeps its own env and scene settings and takes ``task.*`` only, on top of the task settings
+it was trained with (``experiments.train --set task.*``, e.g. the pile layout): a run trained on
+the pile is evaluated on the pile. The settings are recorded in the JSON.
 
 Imports of the package are deferred into the functions that need them, so that ``--help`` and
 argument errors do not wait for the networks and the training code; the one package module
@@ -225,7 +226,7 @@ def _evaluate_hclm(args) -> int:
               "HCLM run keeps its own env and scene settings (task.* may be set)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    try:  # the run's own task settings, then --set task.*, then --n-additional
+    try:  # the run's own task settings, then --n-additional, then --set task.*
         out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
                                      args.split, args.n_additional, task_settings=args.settings)
     except checkpoints.CheckpointError as e:
