@@ -72,6 +72,11 @@ def test_cli_setting_reaches_the_run_config():
                              "--set", "train.hrl.gamma=0.7", "--learning-rate", "1e-3"])
     cfg = train._hrl_config(args, None)
     assert cfg.train.hrl.gamma == 0.7 and cfg.train.hrl.learning_rate == 1e-3
+    assert cfg.task_settings == ()
+    args = train.parse_args(["--task", "cluttered-block-insertion", "--preset", "small",
+                             "--set", "task.clutter.layout=pile", "--set", "seed=2"])
+    cfg = train._hrl_config(args, None)  # task.* settings go to the run's task
+    assert cfg.task_settings == ("task.clutter.layout=pile",) and cfg.seed == 2
     args = train.parse_args(["--task", "block-insertion", "--method", "transporter",
                              "--preset", "small", "--set", "bc.learning_rate=2e-4"])
     assert train._bc_config(args).bc.learning_rate == 2e-4
@@ -84,6 +89,7 @@ def test_cli_lists_the_keys(capsys):
     assert e.value.code == 0
     keys = capsys.readouterr().out.split()
     assert "train.hrl.replay.batch_size" in keys and "num_envs" in keys
+    assert "task.clutter.layout" in keys and not any(k.startswith("task_settings") for k in keys)
 
 
 def test_roots_of_several_configs():
