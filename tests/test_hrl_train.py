@@ -126,6 +126,10 @@ def test_task_settings_go_to_the_task_and_the_checkpoint():
     clutter = hrl_train.task_config(task, set_, n_additional=12).clutter
     assert clutter.layout == "pile" and clutter.n_additional == 12
     assert hrl_train.task_config(task, cfg).clutter.layout == "column"
+    last = hrl_train.task_config(task, set_, 12, ["task.clutter.n_additional=8"]).clutter
+    assert last.layout == "pile" and last.n_additional == 8  # extra settings come last
+    with pytest.raises(ValueError, match="cluttered tasks only"):
+        hrl_train.task_config("place-red-in-green", cfg, n_additional=8)
     for bad, match in ((["task.clutter.layout=heap"], "layout"), (["task.nope=1"], "task.nope")):
         with pytest.raises(overrides.OverrideError, match=match):
             hrl_train.with_settings(cfg, bad, task)

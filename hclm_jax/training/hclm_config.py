@@ -204,19 +204,23 @@ def with_hrl(config: HCLMConfig, **hrl_overrides) -> HCLMConfig:
         config.train, hrl=dataclasses.replace(config.train.hrl, **kw)))
 
 
-def task_config(task_name: str, config: HCLMConfig, n_additional: int | None = None):
-    """The task config of a run: the task's default with ``config.task_settings`` applied, then
-    ``n_additional`` grey cubes if given (``tasks.config_with_clutter``). Raises
-    ``overrides.OverrideError`` (a ValueError) for a setting the task's config cannot take."""
+def task_config(task_name: str, config: HCLMConfig, n_additional: int | None = None,
+                extra_settings=()):
+    """The task config of a run, built in one place: the task's default, then
+    ``config.task_settings``, then ``n_additional`` grey cubes if given, then
+    ``extra_settings`` (``task.KEY=VALUE``; ``experiments.evaluate --set``, which comes after
+    ``--n-additional``). Raises ``overrides.OverrideError`` (a ValueError) for a setting the
+    task's config cannot take, ValueError for ``n_additional`` on a clean task."""
     from hclm_jax import overrides
 
     cfg = overrides.apply({"task": tasks.default_config(task_name)},
                           list(config.task_settings))["task"]
-    if n_additional is None:
-        return cfg
-    base = tasks.config_with_clutter(task_name, n_additional)  # checks cluttered, raises if not
-    return dataclasses.replace(cfg, clutter=dataclasses.replace(
-        cfg.clutter, n_additional=base.clutter.n_additional))
+    if n_additional is not None:
+        if not task_name.startswith(tasks.CLUTTERED_PREFIX):
+            raise ValueError(f"n_additional applies to cluttered tasks only, got {task_name!r}")
+        cfg = dataclasses.replace(cfg, clutter=dataclasses.replace(cfg.clutter,
+                                                                   n_additional=n_additional))
+    return overrides.apply({"task": cfg}, list(extra_settings))["task"]
 
 
 def with_settings(config: HCLMConfig, settings, task_name: str) -> HCLMConfig:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hclm_jax import overrides, sharding
+from hclm_jax import sharding
 from hclm_jax.algorithms import exploration, hrl
 from hclm_jax.algorithms.hrl import HRLTrainState
 from hclm_jax.env.env import PICK_PLACE, PUSH
@@ -227,8 +227,7 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     if task_obj is not None:
         task, n_cubes = task_obj, None
     else:  # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
-        task_cfg = overrides.apply({"task": task_config(task_name, config, n_additional)},
-                                   list(task_settings))["task"]
+        task_cfg = task_config(task_name, config, n_additional, task_settings)
         plain = n_additional is None and not scene_settings
         task = task_name if plain else tasks.make(task_name, task_cfg)
         n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
