@@ -406,6 +406,13 @@ def main(argv=None):
                    help="--what train: bc-transporter, bc-two-stream, hclm")
     p.add_argument("--online-rotations", default="touched,all",
                    help="--what train: HCLM update modes (HRLConfig.online_rotations)")
+    p.add_argument("--push-maps", default="preset",
+                   help="--what train: HCLM push-map modes (HRLConfig.push_maps: preset (each "
+                        "preset's own: push-transitions for default, batch for cpu and small), "
+                        "push-transitions, batch)")
+    p.add_argument("--push-share", type=float, default=None,
+                   help="--what train: share of push transitions in sampled batches assumed "
+                        "for push-maps=push-transitions (default 0.56, measured)")
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
     p.add_argument("--env-steps-per-s", type=float, default=None,
@@ -431,15 +438,19 @@ def main(argv=None):
             presets = bt.parse_list(args.presets, ("small", "cpu", "default"), "--presets")
             algs = bt.parse_list(args.algorithms, bt.ALGORITHMS, "--algorithms")
             modes = bt.parse_list(args.online_rotations, ("touched", "all"), "--online-rotations")
+            maps = [None if m == "preset" else m for m in bt.parse_list(
+                args.push_maps, ("preset", "push-transitions", "batch"), "--push-maps")]
         except ValueError as e:
             p.error(str(e))
         share = bt.H100_SHARE if args.h100_share is None else args.h100_share
         rate = bt.ENV_STEPS_PER_S if args.env_steps_per_s is None else args.env_steps_per_s
-        if not 0 < share <= 1 or rate <= 0 or args.iters < 0:
-            p.error("--h100-share must be in (0, 1], --env-steps-per-s > 0 and --iters >= 0")
+        push_share = bt.PUSH_SHARE if args.push_share is None else args.push_share
+        if not 0 < share <= 1 or rate <= 0 or args.iters < 0 or not 0 <= push_share <= 1:
+            p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
+                    "> 0 and --iters >= 0")
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
-               env_steps_per_s=rate, record=_record)
+               env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record)
         return
     if args.what == "devices":
         import jax

@@ -1,11 +1,13 @@
 """``python -m experiments.bench --what train``: what one training update costs (issue 12).
 
 For BC (``transporter``, ``two-stream``) and the HCLM update at each ``--presets`` preset (and
-each ``--online-rotations`` mode of the HCLM update), one row with
+each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one row with
 
 - XLA's own analysis of the compiled update (``Compiled.cost_analysis``: FLOPs and bytes
   accessed; ``Compiled.memory_analysis``: temporary, argument and output bytes), lowering and
-  compile seconds;
+  compile seconds; for the default ``push_maps="push-transitions"`` update, whose transitions
+  run in turn under a ``lax.cond`` each, the FLOPs are the expected ones at ``--push-share``
+  push transitions (``bench_hclm``);
 - with ``--iters N > 0``: the measured updates/s of N updates on real (random) inputs after one
   untimed call, on whatever device JAX uses;
 - a projection of the preset's full protocol on one H100: the updates' FLOPs at
@@ -38,6 +40,9 @@ H100_SHARE = 0.3  # ours: a conv net with small batches rarely reaches more of t
 ENV_STEPS_PER_S = 26.8  # H200 lease 2026-12-16: cluttered-block-insertion oracle at batch 100
 EPISODE_LENGTH = 8.0  # ours: env steps per HCLM episode (the paper's tables: about 5 to 15)
 BC_EPISODE_LENGTH = 1.5  # ours: clean-task episodes (block-insertion 1, place-red-in-green 1.4)
+# Share of push transitions in the sampled batches (``train/push_fraction``: 0.56-0.58 in every
+# epoch of session 14's cpu-preset HCLM run on cluttered-place-red-in-green, /work/runs14/cprg-hclm).
+PUSH_SHARE = 0.56
 
 
 def xla_analysis(compiled) -> dict:
@@ -124,9 +129,37 @@ def _hrl_batch(tc: hrl.HRLTrainConfig, b: int) -> hrl.HRLBatch:
                         obs_t=obs(), weights=jnp.ones((b,), jnp.float32))
 
 
-def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict) -> dict:
+def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
+    """XLA's GFLOP of one transition's network work in the update, forward and backward of the
+    online part: a push transition's (``hrl.push_transition_outputs``) and a pick&place
+    transition's (``hrl.high_level_outputs``), each on ``obs`` [1, H, W, 6]."""
+    k = jnp.zeros((1,), jnp.int32)
+
+    def cost(outputs):
+        def scalar(params, target_params, batch_stats, x):  # abstract state: arguments only
+            return sum(jnp.sum(y) for y in outputs(params, target_params, batch_stats, x))
+        compiled, _, _ = _compile(jax.jit(jax.grad(scalar)), state.params, state.target_params,
+                                  state.batch_stats, obs)
+        return xla_analysis(compiled)["gflop"]
+
+    push = cost(lambda p, t, s, x: hrl.push_transition_outputs(p, t, s, x, x, k, tc))
+    high = cost(lambda p, t, s, x: hrl.high_level_outputs(p, t, s, x, x, tc))
+    return {"gflop_push_transition": push, "gflop_pick_place_transition": high}
+
+
+def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
+               push_maps: str | None = None, push_share: float = PUSH_SHARE) -> dict:
+    """One HCLM row. With ``push_maps="push-transitions"`` the update runs its transitions in
+    turn (``jax.lax.map``, a ``lax.cond`` each), whose FLOPs XLA's analysis of the compiled
+    program does not weigh by how often each branch runs; the row's ``gflop`` is then the
+    expected cost at ``push_share`` push transitions: the every-transition-maps update's FLOPs
+    (``push_maps="batch"``, compiled for the analysis) less ``batch * (1 - push_share)`` times
+    the difference of ``transition_gflops``' two paths. Memory, compile time and updates/s are
+    the real update's. ``push_maps`` None: the preset's own (``HRLConfig.push_maps``)."""
     config = hrl_train.preset_config(preset)
-    config = hrl_train.with_hrl(config, online_rotations=online_rotations)
+    config = hrl_train.with_hrl(config, online_rotations=online_rotations,
+                                push_maps=push_maps or config.hrl.push_maps)
+    push_maps = config.hrl.push_maps
     tc = hrl_train.static_train_config(config)
     hc = config.hrl
     b = hc.replay.batch_size
@@ -137,9 +170,18 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     epoch = jnp.int32(0)
     compiled, lower_s, compile_s = _compile(update, state, batch, epoch)
     row = {"what": "train", "algorithm": "hclm", "preset": preset,
-           "online_rotations": online_rotations, "batch": b, "n_rotations": tc.dlan.n_rotations,
-           "image_shape": list(tc.dlan.image_shape), **xla_analysis(compiled),
-           "lower_s": lower_s, "compile_s": compile_s}
+           "online_rotations": online_rotations, "push_maps": push_maps, "batch": b,
+           "n_rotations": tc.dlan.n_rotations, "image_shape": list(tc.dlan.image_shape),
+           **xla_analysis(compiled), "lower_s": lower_s, "compile_s": compile_s}
+    if push_maps == "push-transitions":
+        every = hrl_train.static_train_config(hrl_train.with_hrl(config, push_maps="batch"))
+        every_update = jax.jit(functools.partial(hrl.update_step, config=every))
+        row["gflop_every_transition_maps"] = xla_analysis(
+            _compile(every_update, state, batch, epoch)[0])["gflop"]
+        row["gflop_xla_as_compiled"] = row["gflop"]
+        row.update(transition_gflops(tc, state, example), push_share=push_share)
+        row["gflop"] = row["gflop_every_transition_maps"] - b * (1.0 - push_share) * (
+            row["gflop_push_transition"] - row["gflop_pick_place_transition"])
     if iters > 0:
         real = hrl.init_train_state(jax.random.key(1), tc, example)
         row["updates_per_s"] = _timed(compiled, lambda out: (real if out is None else out[0],
@@ -156,36 +198,40 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
 
 def run(presets, algorithms, online_rotations, iters: int, out, *, share: float = H100_SHARE,
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float = ENV_STEPS_PER_S,
+        push_maps=(None,), push_share: float = PUSH_SHARE,
         record=None) -> list[dict]:
-    """Bench rows for every (algorithm, preset[, online-rotations mode]); see the module doc."""
+    """Bench rows for every (algorithm, preset[, online-rotations mode, push-maps mode: None is
+    the preset's own]); see the module doc."""
     assumptions = {"share": share, "peak_tflops": peak_tflops, "env_steps_per_s": env_steps_per_s}
     device = runtime.device_description()
     print(f"device: {device}")
-    print(f"{'algorithm':<16} {'preset':<8} {'rot':<8} {'GFLOP':>9} {'temp GB':>8} {'arg GB':>7} "
+    print(f"{'algorithm':<16} {'preset':<8} {'rot:maps':<14} {'GFLOP':>9} {'temp GB':>8} {'arg GB':>7} "
           f"{'compile s':>9} {'upd/s':>7} {'H100 min':>8}")
     rows = []
     for preset in presets:
         for alg in algorithms:
-            modes = online_rotations if alg == "hclm" else ["-"]
-            for mode in modes:
+            modes = ([(r, m) for r in online_rotations for m in push_maps] if alg == "hclm"
+                     else [("-", "-")])
+            for mode, maps in modes:
+                label = mode if maps == "-" else f"{mode}:{(maps or 'preset').split('-')[0]}"
                 try:
                     if alg == "hclm":
-                        row = bench_hclm(preset, mode, iters, assumptions)
+                        row = bench_hclm(preset, mode, iters, assumptions, maps, push_share)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions)
                 except Exception as e:  # noqa: BLE001  (report, e.g. out of memory, and go on)
                     msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
                     row = {"what": "train", "algorithm": alg, "preset": preset, "error": msg}
-                    print(f"{alg:<16} {preset:<8} {mode:<8} failed: {msg}")
+                    print(f"{alg:<16} {preset:<8} {label:<14} failed: {msg}")
                 else:
                     ups = row.get("updates_per_s")
-                    print(f"{alg:<16} {preset:<8} {mode:<8} {row['gflop']:>9.1f} "
+                    print(f"{alg:<16} {preset:<8} {label:<14} {row['gflop']:>9.1f} "
                           f"{row['temp_gb']:>8.2f} {row['argument_gb']:>7.2f} "
                           f"{row['compile_s']:>9.1f} {ups if ups is None else round(ups, 3)!s:>7} "
                           f"{row['projected_total_min']:>8.1f}")
                 row.update(device=device, assumptions={
                     **assumptions, "episode_length_hclm": EPISODE_LENGTH,
-                    "episode_length_bc": BC_EPISODE_LENGTH})
+                    "episode_length_bc": BC_EPISODE_LENGTH, "push_share": push_share})
                 rows.append(row)
                 if record is not None:
                     record(out, row)

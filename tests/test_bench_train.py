@@ -8,7 +8,8 @@ from experiments import bench, bench_train
 
 @pytest.fixture(scope="module")
 def hclm_rows():
-    return bench_train.run(["small"], ["hclm"], ["touched", "all"], iters=0, out=None)
+    return bench_train.run(["small"], ["hclm"], ["touched", "all"], iters=0, out=None,
+                           push_maps=["batch"])
 
 
 def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
@@ -25,6 +26,24 @@ def test_touched_rotations_cut_the_update_work(hclm_rows):
     # 3 of 12 rotated copies get forward and backward, all 12 only the target's forward.
     assert touched["gflop"] < 0.6 * full["gflop"]
     assert touched["temp_gb"] < full["temp_gb"]
+
+
+@pytest.mark.slow  # four compiles, one of them the slowly compiled lax.map update (about 3 min)
+def test_push_transitions_cost_their_expected_share(hclm_rows):
+    """An update with push maps for push transitions only (the default preset's) costs the FLOPs
+    of maps for every transition less the saving on the pick&place share."""
+    touched = hclm_rows[0]
+    assert touched["push_maps"] == "batch" and "push_share" not in touched
+    rows = bench_train.run(["small"], ["hclm"], ["touched"], iters=0, out=None,
+                           push_maps=["push-transitions"], push_share=0.5)
+    for row in rows:
+        assert row["push_maps"] == "push-transitions" and row["push_share"] == 0.5
+        assert row["gflop_every_transition_maps"] == pytest.approx(touched["gflop"], rel=1e-6)
+        push, high = row["gflop_push_transition"], row["gflop_pick_place_transition"]
+        assert 0 < high < 0.5 * push
+        saving = row["batch"] * (1 - row["push_share"]) * (push - high)
+        assert row["gflop"] == pytest.approx(row["gflop_every_transition_maps"] - saving)
+        assert 0 < row["gflop"] < row["gflop_every_transition_maps"]
 
 
 def test_bad_lists_are_refused(capsys):

@@ -91,8 +91,13 @@ def test_config_checks():
         hrl_train.HCLMConfig(train=cfg.train, obs_stride=2)
     with pytest.raises(ValueError, match="unknown preset"):
         hrl_train.preset_config("huge")
-    # The budget is not part of what a resume must agree with.
+    # The budget is not part of what a resume must agree with, nor how the update computes.
     assert hrl_train.with_hrl(cfg, epochs=7).checkpoint_config() == cfg.checkpoint_config()
+    assert default.hrl.push_maps == "push-transitions" and cfg.hrl.push_maps == "batch"
+    assert (hrl_train.with_hrl(cfg, push_maps="push-transitions").checkpoint_config()
+            == cfg.checkpoint_config())
+    with pytest.raises(ValueError, match="push_maps"):
+        hrl_train.with_hrl(cfg, push_maps="some")
 
 
 def test_methods_and_ablation_names():

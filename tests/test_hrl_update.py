@@ -1,5 +1,6 @@
 """HRL update of DLAN: X(a) and TSUS gradients, priorities, target cadence, a tiny learning run, act."""
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -324,9 +325,13 @@ def test_romannet_demo_push_network_updates_with_tpg():
                                                     axis=(1, 2, 3)), rtol=1e-5)
 
 
+# Every push map of every transition, in one batched pass: the reference of the two tests below.
+FULL = hrl.HRLTrainConfig(dlan=TINY, hrl=dataclasses.replace(
+    CONFIG.hrl, online_rotations="all", push_maps="batch"))
+
+
 def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, loss_grad):
     """``online_rotations="touched"`` (3 of 12 bins online) equals the full computation."""
-    import dataclasses
     base = make_batch(r_t=0.75)
     bins = jnp.array([0, 11, K0, 6], jnp.int32)  # wrap-around at both ends, and two others
     u, v, _ = jax.vmap(lambda k: dlan.image_to_map_pixel(16, 8, k, TINY))(bins)
@@ -334,10 +339,9 @@ def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, los
                           a_high=jnp.array([0, 0, 1, 0], jnp.int32),
                           r_t=jnp.array([0.75, 0.0, 1.0, -0.5], jnp.float32),
                           is_random_push=jnp.array([False, True, False, False]))
-    full_cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl, online_rotations="all"))
-    assert CONFIG.hrl.online_rotations == "touched"
+    assert CONFIG.hrl.online_rotations == "touched" and CONFIG.hrl.push_maps == "batch"
     out = {}
-    for name, cfg in (("touched", CONFIG), ("all", full_cfg)):
+    for name, cfg in (("touched", CONFIG), ("all", FULL)):
         out[name] = loss_grad(state.params, state.target_params, state.batch_stats, batch,
                               jnp.int32(3), config=cfg)
     (g_t, aux_t), (g_a, aux_a) = out["touched"], out["all"]
@@ -347,3 +351,29 @@ def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, los
     for key in ("priorities", "loss_push", "loss_high", "td_push", "td_high", "q_high"):
         np.testing.assert_allclose(np.asarray(aux_t[key]), np.asarray(aux_a[key]), rtol=1e-5, atol=1e-6)
     assert float(aux_t["loss_push"]) > 0
+
+
+def test_push_maps_of_push_transitions_only_give_the_batched_loss_gradient_and_priorities(
+        state, loss_grad):
+    """``push_maps="push-transitions"`` (the default preset's: transitions in turn, pick&place
+    ones on the high-level head alone; with ``online_rotations="touched"``) equals one batched pass over
+    every map of every transition, with push and pick&place transitions mixed in the batch."""
+    base = make_batch(r_t=0.75)
+    batch = base.replace(a_high=jnp.array([1, 0, 1, 0], jnp.int32),
+                         r_t=jnp.array([1.0, 0.75, -1.0, 0.0], jnp.float32),
+                         done_t=jnp.array([False, False, True, False]),
+                         is_random_push=jnp.array([False, False, False, True]))
+    batched = FULL  # compiled once for both tests (the module's jitted loss_grad)
+    per_push = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl,
+                                                                   push_maps="push-transitions"))
+    (g_p, aux_p) = loss_grad(state.params, state.target_params, state.batch_stats, batch,
+                             jnp.int32(3), config=per_push)
+    (g_b, aux_b) = loss_grad(state.params, state.target_params, state.batch_stats, batch,
+                             jnp.int32(3), config=batched)
+    assert _max_abs(g_b) > 0 and _max_abs(_push_only(g_b)) > 0
+    for a, b in zip(jax.tree_util.tree_leaves(g_p), jax.tree_util.tree_leaves(g_b)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6 * _max_abs(g_b))
+    for key in ("priorities", "loss_push", "loss_high", "td_push", "td_high", "q_high", "gate"):
+        np.testing.assert_allclose(np.asarray(aux_p[key]), np.asarray(aux_b[key]), rtol=1e-5, atol=1e-6)
+    assert float(aux_p["loss_push"]) > 0 and float(aux_p["loss_high"]) > 0
+    np.testing.assert_array_equal(np.asarray(aux_p["has_maps"]), [False, True, False, True])

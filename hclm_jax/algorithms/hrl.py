@@ -8,7 +8,9 @@ Module-level, pure and jittable (brax / purejaxrl style; bind the config with
 - ``hrl_loss(params, target_params, batch_stats, batch, epoch, config)``: loss, aux. Its online
   pass (``online_outputs``) computes, by default (``HRLConfig.online_rotations="touched"``), only
   the 3 push rotations the SEQ loss can touch (``touched_bins``) and the high-level head; the
-  target pass runs all K rotations of o_t without gradient.
+  target pass runs all K rotations of o_t without gradient. By default
+  (``HRLConfig.push_maps="push-transitions"``, ``_network_outputs``) only push transitions get
+  push maps, online and target; a pick&place transition runs the high-level head alone.
 - ``update_step(state, batch, epoch, config)``: one gradient step, the hard target update and
   new replay priorities (jitted, ``config`` static).
 - ``act(variables, key, obs, epsilon_high, epsilon_push, config)``: batched epsilon-greedy
@@ -197,9 +199,10 @@ def touched_bins(push_k: Array, n_rotations: int) -> Array:
     return jnp.mod(k + jnp.arange(-1, 2, dtype=jnp.int32)[None], n_rotations)
 
 
-def online_outputs(params, batch_stats, batch: "HRLBatch", config: HRLTrainConfig
+def online_outputs(params, batch_stats, obs_tm1: Array, push_k: Array, config: HRLTrainConfig
                    ) -> tuple[Array, Array, Array]:
-    """Online DLAN outputs of ``batch.obs_tm1`` that ``hrl_loss`` needs.
+    """Online DLAN outputs of observations ``obs_tm1`` [B, H, W, 6] executed with push bins
+    ``push_k`` [B] that a push transition's loss needs.
 
     Returns:
       q_push: [B, K, S, S] push maps; with ``hrl.online_rotations == "touched"`` (and K >= 3)
@@ -213,18 +216,74 @@ def online_outputs(params, batch_stats, batch: "HRLBatch", config: HRLTrainConfi
     module = dlan.make_network(cfg)
     k_total = cfg.n_rotations
     if config.hrl.online_rotations == "all" or k_total < 3:
-        out = _apply(params, batch_stats, batch.obs_tm1, config)
+        out = _apply(params, batch_stats, obs_tm1, config)
         q_max = jnp.max(dlan.invalid_to(out.q_push, cfg), axis=(1, 2, 3))
         return out.q_push, out.q_high, q_max
-    bins = touched_bins(batch.push_k, k_total)  # [B, 3]
-    x_rot = dlan.rotate_inputs_for_bins(batch.obs_tm1, bins, cfg)  # [B, 3, S, S, 6]
+    bins = touched_bins(push_k, k_total)  # [B, 3]
+    x_rot = dlan.rotate_inputs_for_bins(obs_tm1, bins, cfg)  # [B, 3, S, S, 6]
     maps = module.apply(variables, x_rot, method="from_rotated").q_push  # [B, 3, S, S]
-    q_high = module.apply(variables, batch.obs_tm1, method="q_high_only")
+    q_high = module.apply(variables, obs_tm1, method="q_high_only")
     b = maps.shape[0]
     q_push = jnp.zeros((b, *cfg.map_shape), maps.dtype).at[jnp.arange(b)[:, None], bins].set(maps)
     valid = dlan.valid_push_mask(cfg)[bins]  # [B, 3, S, S]
     q_max = jnp.max(jnp.where(valid, maps, -jnp.inf), axis=(1, 2, 3))
     return q_push, q_high, q_max
+
+
+def _network_outputs(params, target_params, batch_stats, batch: "HRLBatch",
+                     config: HRLTrainConfig) -> tuple:
+    """Every network output ``hrl_loss`` reads: (online q_push [B, K, S, S], online q_high
+    [B, 2], online q_push_max [B], target q_push [B, K, S, S], target q_high [B, 2], has_maps
+    [B] bool: the transitions whose push maps were computed). Target outputs carry no gradient.
+
+    ``hrl.push_maps == "batch"``: one batched pass, maps for every transition.
+    ``"push-transitions"``: the transitions in turn (``jax.lax.map``); a push transition gets
+    the ``online_outputs`` maps of o_tm1 and all K target maps of o_t, a pick&place one only the
+    high-level head of both (its maps are zeros, which no term of its loss reads).
+    """
+    is_push = batch.a_high.astype(jnp.int32) == HIGH_LEVEL_PUSH
+    if config.hrl.push_maps == "batch":
+        return (*push_transition_outputs(params, target_params, batch_stats, batch.obs_tm1,
+                                         batch.obs_t, batch.push_k, config),
+                jnp.ones_like(is_push))
+
+    def one(item):
+        obs_tm1, obs_t, push_k, push = item
+        first = lambda outs: tuple(x[0] for x in outs)  # noqa: E731
+        return jax.lax.cond(
+            push,
+            lambda _: first(push_transition_outputs(params, target_params, batch_stats,
+                                                    obs_tm1[None], obs_t[None], push_k[None],
+                                                    config)),
+            lambda _: first(high_level_outputs(params, target_params, batch_stats, obs_tm1[None],
+                                               obs_t[None], config)),
+            None)
+
+    outs = jax.lax.map(one, (batch.obs_tm1, batch.obs_t, batch.push_k.astype(jnp.int32), is_push))
+    return (*outs, is_push)
+
+
+def push_transition_outputs(params, target_params, batch_stats, obs_tm1: Array, obs_t: Array,
+                            push_k: Array, config: HRLTrainConfig) -> tuple:
+    """What a push transition's loss reads, for B of them ([B, H, W, 6] observations, [B] bins):
+    (``online_outputs`` q_push, q_high, q_push_max of o_tm1; the target's K push maps and q_high of
+    o_t, without gradient)."""
+    t = jax.lax.stop_gradient(_apply(target_params, batch_stats, obs_t, config))
+    return (*online_outputs(params, batch_stats, obs_tm1, push_k, config), t.q_push, t.q_high)
+
+
+def high_level_outputs(params, target_params, batch_stats, obs_tm1: Array, obs_t: Array,
+                       config: HRLTrainConfig) -> tuple:
+    """What a pick&place transition's loss reads, for B of them: the online and target
+    high-level heads alone (``DLAN.q_high_only``), with zero push maps and q_push_max in
+    ``push_transition_outputs``' layout."""
+    module = dlan.make_network(config.dlan)
+    q_high = module.apply({"params": params, **batch_stats}, obs_tm1, method="q_high_only")
+    t_high = jax.lax.stop_gradient(module.apply({"params": target_params, **batch_stats}, obs_t,
+                                                method="q_high_only"))
+    zeros = jnp.zeros((obs_tm1.shape[0], *config.dlan.map_shape), jnp.float32)
+    return (zeros, q_high.astype(jnp.float32), jnp.zeros((obs_tm1.shape[0],), jnp.float32),
+            zeros, t_high.astype(jnp.float32))
 
 
 def _transition_terms(q_push_tm1, q_high_tm1, q_push_t, q_high_t, k, u, v, a_high, is_random,
@@ -269,17 +328,18 @@ def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
       loss: [] float32.
       aux: dict with ``priorities`` [B], ``td_push`` [B], ``td_high`` [B], ``gate`` [B],
         ``loss_push`` [] and ``loss_high`` [] (weighted means over the batch), ``q_high`` [B, 2],
-        ``q_push_max`` [B] (max valid online push Q of o_tm1).
+        ``q_push_max`` [B] (max valid online push Q of o_tm1; 0 where ``has_maps`` [B] is
+        False: no maps were computed), ``is_push`` [B].
     """
     b = batch.a_high.shape[0]
     chex.assert_shape([batch.a_high, batch.push_k, batch.push_u, batch.push_v,
                        batch.is_random_push, batch.r_t, batch.done_t, batch.weights], (b,))
-    online_q_push, online_q_high, q_push_max = online_outputs(params, batch_stats, batch, config)
-    target = jax.lax.stop_gradient(_apply(target_params, batch_stats, batch.obs_t, config))
+    (online_q_push, online_q_high, q_push_max, target_q_push, target_q_high,
+     has_maps) = _network_outputs(params, target_params, batch_stats, batch, config)
     valid = dlan.valid_push_mask(config.dlan)
     terms = jax.vmap(functools.partial(_transition_terms, valid=valid, config=config),
                      in_axes=(0,) * 11 + (None,))(
-        online_q_push, online_q_high, target.q_push, target.q_high, batch.push_k.astype(jnp.int32),
+        online_q_push, online_q_high, target_q_push, target_q_high, batch.push_k.astype(jnp.int32),
         batch.push_u.astype(jnp.int32), batch.push_v.astype(jnp.int32),
         batch.a_high.astype(jnp.int32), batch.is_random_push, batch.r_t, batch.done_t,
         jnp.asarray(epoch, jnp.int32))
@@ -291,7 +351,7 @@ def hrl_loss(params, target_params, batch_stats, batch: HRLBatch, epoch: Array,
     aux = {"priorities": priorities, "td_push": td_push, "td_high": td_high, "gate": gate,
            "loss_push": jnp.mean(w * loss_push), "loss_high": jnp.mean(w * loss_high),
            "q_high": online_q_high, "q_push_max": jax.lax.stop_gradient(q_push_max),
-           "is_push": is_push}
+           "has_maps": has_maps, "is_push": is_push}
     return loss, aux
 
 
@@ -326,7 +386,8 @@ def update_step(state: HRLTrainState, batch: HRLBatch, epoch: Array, config: HRL
         "train/abs_td_push": jnp.sum(jnp.abs(aux["td_push"])) / jnp.maximum(n_push, 1.0),
         "train/abs_td_high": jnp.mean(jnp.abs(aux["td_high"])),
         "train/q_high_mean": jnp.mean(aux["q_high"]),
-        "train/q_push_max": jnp.mean(aux["q_push_max"]),
+        "train/q_push_max": (jnp.sum(jnp.where(aux["has_maps"], aux["q_push_max"], 0.0))
+                             / jnp.maximum(jnp.sum(aux["has_maps"].astype(jnp.float32)), 1.0)),
     }
     new_state = state.replace(params=params, target_params=target_params, opt_state=opt_state,
                               step=step)

@@ -18,6 +18,7 @@ from hclm_jax.workspace import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, NUM_HIGH_
 
 HIGH_LEVEL_MODES = ("learned", "implicit-greedy", "alternating")  # ``HRLConfig.high_level``
 ONLINE_ROTATIONS = ("touched", "all")  # ``HRLConfig.online_rotations``
+PUSH_MAPS = ("push-transitions", "batch")  # ``HRLConfig.push_maps``
 
 SEQNormalisation = Literal["peak1", "paper"]
 SEQ_NORMALISATIONS = ("peak1", "paper")
@@ -211,6 +212,20 @@ class HRLConfig:
         forward gives them) to float tolerance (tests/test_hrl_update.py), at about a third of
         the FLOPs and activation memory. The logged ``train/q_push_max`` is then the maximum
         over the computed bins only. With K < 3 both modes compute every bin.
+      push_maps: which transitions of a sampled batch get push maps in the update (online
+        and target; ``hrl.hrl_loss``). ``"batch"`` (default): every transition's, in one
+        batched pass. ``"push-transitions"`` (ours; the ``default`` GPU preset's): only those whose
+        high-level action was push; each transition of the batch runs in turn
+        (``jax.lax.map``), and a pick&place transition runs the high-level head alone, online
+        and target (``X(a) = 0`` gives its push loss and push TD error nothing to read, and the
+        SEQ bootstrap max_a' Q_u(o_t, a') enters only push targets). The loss, gradient and
+        priorities equal those of ``"batch"`` to float tolerance (tests/test_hrl_update.py);
+        the work falls with the share of pick&place transitions in the sampled batches
+        (0.42-0.44 in session 14's cpu-preset HCLM run: its ``train/push_fraction``,
+        prioritized replay favouring pushes), but XLA:CPU compiles the update about 3.5 times
+        slower (docs/design-notes.md "Push maps for push transitions only"), hence "batch" for
+        the CPU presets and the tests. The logged ``train/q_push_max`` is then the mean over
+        the batch's push transitions.
       pick_place_failure_bootstrap: True = a pick&place that earns R_t <= 0 without ending the
         episode still bootstraps in the HIGH-LEVEL target, y_t^H = R_t + gamma * max_a'
         Q_H(o_t, a') (eta taken as 1 for pick&place only; pushes and the push map keep the
@@ -242,6 +257,7 @@ class HRLConfig:
     use_seq: bool = True
     high_level: str = "learned"
     online_rotations: str = "touched"
+    push_maps: str = "batch"
     pick_place_failure_bootstrap: bool = False
 
     @property
@@ -259,6 +275,7 @@ class HRLConfig:
     def __post_init__(self):
         check.one_of(self, "high_level", HIGH_LEVEL_MODES)
         check.one_of(self, "online_rotations", ONLINE_ROTATIONS)
+        check.one_of(self, "push_maps", PUSH_MAPS)
         for name in ("use_tsus", "use_seq", "pick_place_failure_bootstrap"):
             check.boolean(self, name)
         check.real(self, "gamma", 0, 1, high_open=True)

@@ -118,12 +118,14 @@ class HCLMConfig:
 
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
-        validation/test episodes), the option's path and the progress bars. ``option_network``
+        validation/test episodes), the option's path, the progress bars and
+        ``hrl.push_maps`` (equal results either way). ``option_network``
         is recorded only when it is not the default "transporter", so that runs written before
         the field existed resume, and ``config_from_checkpoint`` rebuilds the option's kind."""
         d = checkpoints.to_jsonable(self)
         for k in ("epochs", "validation_episodes", "test_episodes"):
             d["train"]["hrl"].pop(k)
+        d["train"]["hrl"].pop("push_maps")  # how the update computes, not what: either resumes
         d.pop("pick_place_checkpoint")
         if self.option_network == "transporter":
             d.pop("option_network")
@@ -142,7 +144,9 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
 
     - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
       ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
-      (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8).
+      (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8)
+      but ``push_maps="push-transitions"`` (push maps in the update for push transitions
+      only).
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
@@ -192,7 +196,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     else:  # bfloat16 compute on a GPU (presets.compute_dtype: mixed precision, issue 12)
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
                                                    dtype=presets.compute_dtype(preset)))
-        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=HRLConfig()), num_envs=64,
+        hc = HRLConfig(push_maps="push-transitions")  # docs/design-notes.md, issue 12 item 2
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
