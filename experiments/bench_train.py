@@ -138,8 +138,9 @@ def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
     def cost(outputs):
         def scalar(params, target_params, batch_stats, x):  # abstract state: arguments only
             return sum(jnp.sum(y) for y in outputs(params, target_params, batch_stats, x))
-        compiled, _, _ = _compile(jax.jit(jax.grad(scalar)), state.params, state.target_params,
-                                  state.batch_stats, obs)
+        # value and gradient: with the gradient alone XLA drops the target's forward passes
+        compiled, _, _ = _compile(jax.jit(jax.value_and_grad(scalar)), state.params,
+                                  state.target_params, state.batch_stats, obs)
         return xla_analysis(compiled)["gflop"]
 
     push = cost(lambda p, t, s, x: hrl.push_transition_outputs(p, t, s, x, x, k, tc))
