@@ -416,7 +416,10 @@ def main(argv=None):
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
     p.add_argument("--env-steps-per-s", type=float, default=None,
-                   help="--what train: env steps/s assumed on the GPU (default 26.8, measured)")
+                   help="--what train: every env world-step at this fixed rate on the GPU "
+                        "(default: the batched env seconds measured alone on one H200, scaled "
+                        "to an H100; 26.8 is the cluttered oracle rate measured while sharing "
+                        "that GPU)")
     cli_types.add_settings_arguments(
         p, "env.* (EnvConfig, e.g. env.primitive.settle_steps=60), scene.* (SceneConfig, e.g. "
            "scene.solver_iterations=6; after --timestep), and for --what oracle task.* (each "
@@ -443,9 +446,10 @@ def main(argv=None):
         except ValueError as e:
             p.error(str(e))
         share = bt.H100_SHARE if args.h100_share is None else args.h100_share
-        rate = bt.ENV_STEPS_PER_S if args.env_steps_per_s is None else args.env_steps_per_s
+        rate = args.env_steps_per_s
         push_share = bt.PUSH_SHARE if args.push_share is None else args.push_share
-        if not 0 < share <= 1 or rate <= 0 or args.iters < 0 or not 0 <= push_share <= 1:
+        if (not 0 < share <= 1 or (rate is not None and rate <= 0) or args.iters < 0
+                or not 0 <= push_share <= 1):
             p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
                     "> 0 and --iters >= 0")
         _runtime().enable_compilation_cache()

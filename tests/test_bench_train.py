@@ -20,6 +20,38 @@ def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
         json.dumps(row)
 
 
+def test_projection_adds_updates_acting_and_batched_env_steps(hclm_rows):
+    for row in hclm_rows:
+        assert row["act_gflop_dlan"] > 0 and row["act_gflop_option"] > 0
+        assert row["act_gflop_per_world_step"] == row["act_gflop_dlan"] + row["act_gflop_option"]
+        parts = row["projected_update_s"] + row["projected_act_s"] + row["projected_env_s"]
+        assert row["projected_total_min"] == pytest.approx(parts / 60)
+        assert row["env_model"] == "h200-bench-env"
+    # small preset: 2 epochs x (2 training + 2 validation episodes) + 2 test, 8 steps each
+    assert hclm_rows[0]["projected_env_steps"] == (2 * (2 + 2) + 2) * bench_train.EPISODE_LENGTH
+    # the acting runs on every world-step: the same share of the same peak as the updates
+    row, flops_per_s = hclm_rows[0], bench_train.H100_SHARE * bench_train.H100_PEAK_TFLOPS * 1e12
+    assert row["projected_act_s"] == pytest.approx(
+        row["act_gflop_per_world_step"] * 1e9 * row["projected_env_steps"] / flops_per_s)
+
+
+def test_env_seconds_follow_the_measured_batch_times():
+    slow, (s1, r1), (s256, r256) = (bench_train.GPU_ENV_SLOWDOWN, bench_train.GPU_ENV_BATCH_S[1],
+                                    bench_train.GPU_ENV_BATCH_S[256])
+    assert bench_train.env_batch_seconds(256) == pytest.approx((s256 * slow, r256 * slow))
+    step, reset = bench_train.env_batch_seconds(64)  # linear between the batches measured
+    assert step == pytest.approx((s1 + (s256 - s1) * 63 / 255) * slow)
+    assert reset == pytest.approx((r1 + (r256 - r1) * 63 / 255) * slow)
+    # 100 episodes of 8 steps on 64 worlds: ceil(800 / 64) = 13 steps + 8 for the last
+    # episodes; ceil(100 / 64) = 2 batched resets + 1
+    assert bench_train.env_phase_seconds(100, 8, 64) == pytest.approx(21 * step + 3 * reset)
+    fixed = bench_train.projection(10.0, 4, [(100, 8, 64)], 2.0, share=0.5, peak_tflops=100.0,
+                                   env_steps_per_s=40.0)
+    assert fixed["env_model"] == "fixed-rate" and fixed["projected_env_s"] == pytest.approx(20.0)
+    assert fixed["projected_update_s"] == pytest.approx(10e9 * 4 / 50e12)
+    assert fixed["projected_act_s"] == pytest.approx(2e9 * 800 / 50e12)
+
+
 def test_touched_rotations_cut_the_update_work(hclm_rows):
     touched, full = hclm_rows
     assert touched["online_rotations"] == "touched" and full["online_rotations"] == "all"
