@@ -179,6 +179,35 @@ def replicate(tree: Any) -> Any:
     return jax.tree.map(lambda x: _place(jax.numpy.asarray(x), PartitionSpec(), mesh), tree)
 
 
+def map_worlds(fn):
+    """``jax.vmap(fn)`` over the leading world axis of every argument, each device running its
+    own worlds alone: a ``jax.shard_map`` of the vmapped ``fn`` over the world mesh when it has
+    several devices and their count divides every argument's leading axis, else the vmapped
+    ``fn`` itself (one device: the unsharded program; a batch the devices do not divide:
+    replicated, as ``shard_worlds`` places it). Call it inside ``jit``.
+
+    Why not leave the split to XLA's SPMD partitioner (``shard_worlds`` alone): in the vmapped
+    MJX step the partitioner all-gathers the whole batch before each collision ``top_k`` and
+    all-reduces every vmapped ``while`` condition (the solver's iterations, the primitive's
+    segments) across the devices, so every device waits for the slowest world of the whole
+    batch at every physics step (docs/design-notes.md "Worlds over several devices"). Under
+    ``shard_map`` those loops run on each device's worlds alone: no collective at all."""
+    batched = jax.vmap(fn)
+
+    def run(*args):
+        mesh = world_mesh()
+        d = mesh.devices.size
+        if d == 1 or any(not x.ndim or x.shape[0] % d for x in jax.tree.leaves(args)):
+            return batched(*args)
+        spec = PartitionSpec(WORLDS)
+        # check_vma off: MJX's loops start from constants that the check would have to see
+        # as varying over devices; every output is per world, so none is replicated.
+        return jax.shard_map(batched, mesh=mesh, in_specs=tuple(spec for _ in args),
+                             out_specs=spec, check_vma=False)(*args)
+
+    return run
+
+
 def constrain_worlds(tree: Any) -> Any:
     """Inside a jitted program: ``tree``'s arrays (leading batch axis) laid out over the world
     mesh along that axis where the device count divides it (a ``with_sharding_constraint``), so

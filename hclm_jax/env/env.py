@@ -359,8 +359,8 @@ class BatchedEnv:
 
     def __init__(self, env: Env):
         self.env = env
-        self._reset = jax.jit(jax.vmap(env.reset))
-        self._step = jax.jit(jax.vmap(env.step))
+        self._reset = jax.jit(sharding.map_worlds(env.reset))
+        self._step = jax.jit(sharding.map_worlds(env.step))
 
     def reset(self, keys: jax.Array) -> EnvState:
         """keys [B, ...] -> batched state, its worlds split over the local devices

@@ -158,14 +158,14 @@ class _Compiled:
 
     def __init__(self, env: Env):
         self.env = env
-        self._reset = jax.jit(jax.vmap(env.reset))
+        self._reset = jax.jit(sharding.map_worlds(env.reset))
         self._step = jax.jit(self._masked_step)
         # The last few policies only: a closure over one agent's weights should not be kept
         # alive by the cache for the life of the env.
         self._policies: collections.OrderedDict = collections.OrderedDict()
 
     def _masked_step(self, state: EnvState, action: Action, active: jax.Array) -> EnvState:
-        new = jax.vmap(self.env.step)(state, action)
+        new = sharding.map_worlds(self.env.step)(state, action)
         if set(new.info) != set(state.info):
             raise ValueError(
                 "Env.reset and Env.step give info dicts with different keys (reset lacks "
