@@ -74,7 +74,8 @@ if [ "$DRY" = 1 ]; then
   NEED_TRAIN=20
 else
   BENCH_ENV=(--batch-sizes 1,256,4096 --iters 2)
-  BENCH_TRAIN=(--presets "$PRESET" --iters 5)
+  # the update modes the training runs use (the "all" rows are CPU-only comparisons)
+  BENCH_TRAIN=(--presets "$PRESET" --online-rotations touched --iters 5)
   BC=()
   HCLM=()
   EVAL=(--episodes 100 --batch-size 50)
