@@ -35,6 +35,7 @@ there: use ``--iters 0`` on CPU for the analysis alone.
 from __future__ import annotations
 
 import functools
+import math
 import time
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
@@ -44,6 +45,7 @@ import numpy as np
 
 from hclm_jax import runtime, workspace
 from hclm_jax.algorithms import hrl
+from hclm_jax.networks import dlan
 from hclm_jax.training import bc_policy, bc_train, bc_update, hrl_train
 
 H100_PEAK_TFLOPS = 790.0  # dense bf16 matmul measured on one H100 (issue 12)
@@ -63,6 +65,11 @@ BC_EPISODE_LENGTH = 1.5  # ours: clean-task episodes (block-insertion 1, place-r
 # Share of push transitions in the sampled batches (``train/push_fraction``: 0.56-0.58 in every
 # epoch of session 14's cpu-preset HCLM run on cluttered-place-red-in-green, /work/runs14/cprg-hclm).
 PUSH_SHARE = 0.56
+# Ours: share of world-steps that execute a greedy push, the rest picking and placing
+# (``HRLConfig.act_chunk``'s acting). Training draws the high level at random (epsilon 1), so
+# about half push (fewer need push maps: exploring pushes need none); greedy validation pushed
+# in 5 % to 100 % of its steps across our cpu-preset runs (docs/results.md).
+ACT_PUSH_SHARE = 0.5
 
 
 def xla_analysis(compiled) -> dict:
@@ -150,9 +157,10 @@ def projection(gflop_per_update: float, updates: float, phases, act_gflop: float
 @functools.lru_cache(maxsize=None)  # one analysis per config pair (the rows of a run share it)
 def acting_gflops(dlan_config=None, option_config=None) -> dict:
     """XLA's GFLOP of one world's decision (batch 1, forward only): DLAN's (``hrl.act``: the high
-    level and every rotated push map) for ``dlan_config`` (an ``HRLTrainConfig``) and the greedy
-    pick&place option's (``bc_policy.greedy_actions``) for ``option_config`` (a
-    ``TransporterConfig``); either may be None. Keys ``act_gflop_dlan``, ``act_gflop_option``."""
+    level and every rotated push map) and its high level's alone (``DLAN.q_high_only``) for
+    ``dlan_config`` (an ``HRLTrainConfig``), and the greedy pick&place option's
+    (``bc_policy.greedy_actions``) for ``option_config`` (a ``TransporterConfig``); either may
+    be None. Keys ``act_gflop_dlan``, ``act_gflop_high``, ``act_gflop_option``."""
     out = {}
     if dlan_config is not None:
         h, w = dlan_config.dlan.image_shape
@@ -164,6 +172,9 @@ def acting_gflops(dlan_config=None, option_config=None) -> dict:
         compiled = hrl.act.lower(variables, jax.random.key(0), obs, eps, eps,
                                  config=dlan_config).compile()
         out["act_gflop_dlan"] = xla_analysis(compiled)["gflop"]
+        high = jax.jit(lambda v, x: dlan.make_network(dlan_config.dlan).apply(
+            v, x, method="q_high_only"))
+        out["act_gflop_high"] = xla_analysis(high.lower(variables, obs).compile())["gflop"]
     if option_config is not None:
         nets = bc_train.make_networks(option_config, 1e-4)
         state = bc_train.abstract_train_state(nets)
@@ -175,6 +186,31 @@ def acting_gflops(dlan_config=None, option_config=None) -> dict:
                                 rgb, height).compile()
         out["act_gflop_option"] = xla_analysis(compiled)["gflop"]
     return out
+
+
+def computed_share(worlds: int, chunk: int, share: float) -> float:
+    """Expected share of ``worlds`` that ``hrl.map_needed`` computes when each world needs the
+    network with probability ``share``: E[ceil(n / chunk)] * chunk / worlds, n ~ Binomial."""
+    n = np.arange(worlds + 1)
+    pmf = np.array([math.comb(worlds, int(k)) for k in n], float) * share**n * (
+        1.0 - share)**(worlds - n)
+    return float(np.sum(pmf * np.ceil(n / chunk)) * chunk / worlds)
+
+
+def chunked_acting_gflops(row: dict, worlds: int, chunk: int,
+                          push_share: float = ACT_PUSH_SHARE) -> float:
+    """Expected acting GFLOP per world-step of ``row``'s HCLM decision with
+    ``HRLConfig.act_chunk = chunk`` on ``worlds`` worlds: 0 = every network on every world
+    (``act_gflop_dlan + act_gflop_option``); else the high level on every world plus DLAN's
+    push maps (counted as the whole of ``act_gflop_dlan``) on the pushing share and the
+    option on the rest, each rounded up to whole chunks (``computed_share``). Writes
+    ``act_chunk`` and ``act_push_share`` into ``row``."""
+    row.update(act_chunk=chunk, act_push_share=push_share if chunk else None)
+    if not chunk:
+        return row["act_gflop_dlan"] + row["act_gflop_option"]
+    return (row["act_gflop_high"]
+            + computed_share(worlds, chunk, push_share) * row["act_gflop_dlan"]
+            + computed_share(worlds, chunk, 1.0 - push_share) * row["act_gflop_option"])
 
 
 def bench_bc(method: str, preset: str, iters: int, assumptions: dict) -> dict:
@@ -280,12 +316,12 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     option = bc_train.preset_config(preset, method="two-stream").network  # HCLM's option
     row.update(acting_gflops(tc, option))
     n, w = EPISODE_LENGTH, config.num_envs
+    act = chunked_acting_gflops(row, w, hc.act_chunk)
     # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
     phases = ([(hc.epochs * hc.episodes_per_epoch, n, w)]
               + [(hc.validation_episodes, n, w)] * hc.epochs + [(hc.test_episodes, n, w)])
     updates = hc.epochs * hc.episodes_per_epoch * n * hc.updates_per_step
-    row.update(projection(row["gflop"], updates, phases,
-                          row["act_gflop_dlan"] + row["act_gflop_option"], **assumptions))
+    row.update(projection(row["gflop"], updates, phases, act, **assumptions))
     row["protocol"] = (f"{hc.epochs} epochs x {hc.episodes_per_epoch} episodes, "
                        f"{hc.validation_episodes} validation per epoch, {hc.test_episodes} test, "
                        f"{hc.updates_per_step} update(s) per env step at batch {b}, "

@@ -184,6 +184,8 @@ def collect_runs(roots) -> list[dict]:
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
                             "n_additional": _n_additional(d), "layout": _layout(d),
                             **_seeds(d), **_labels(d)})
+                if d.get("pick_place_only_success_rate") is not None:
+                    out.append(_pick_place_only(d, path))
             elif "success_rate" in d and "trained_on" in d:  # experiments.evaluate
                 method = d.get("method")
                 if d["task"].startswith(CLUTTERED) and not str(d["trained_on"]).startswith(CLUTTERED):
@@ -198,6 +200,20 @@ def collect_runs(roots) -> list[dict]:
                             "n_additional": _n_additional(d), "layout": _layout(d),
                             **_labels(d)})
     return out
+
+
+def _pick_place_only(d: dict, path: Path) -> dict:
+    """The Pick&Place-only record an HCLM run measured on its own test episodes
+    (``compare_pick_place_only``: its option alone, same seeds and scene): ``pp-only``, or
+    ``pp-only (transporter)`` when the option is a Transporter run rather than two-stream."""
+    option = str(d.get("pick_place_option") or "")
+    transporter = "transporter" in option and "two-stream" not in option
+    return {"kind": "evaluate", "method": "pp-only (transporter)" if transporter else "pp-only",
+            "task": d["task"], "success": d["pick_place_only_success_rate"],
+            "length": d.get("pick_place_only_mean_episode_length"),
+            "episodes": d.get("test_episodes"), "device": d.get("device"), "wall_s": None,
+            "path": f"{path} (pick_place_only_*)", "option": d.get("pick_place_option"),
+            "n_additional": _n_additional(d), "layout": _layout(d), **_labels(d)}
 
 
 def _seeds(d: dict) -> dict:

@@ -82,3 +82,17 @@ def test_bad_lists_are_refused(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--presets", "gpu"])
     assert "--presets must be a comma-separated list" in capsys.readouterr().err
+
+
+def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network():
+    """``act_chunk``'s projection: the high level everywhere, the push maps and the option on
+    their shares of the worlds rounded up to whole chunks (binomial expectation, by hand)."""
+    # 4 worlds, chunks of 2, share 1/2: n ~ Bin(4, 1/2) = [1, 4, 6, 4, 1] / 16 needs
+    # ceil(n / 2) = [0, 1, 1, 2, 2] chunks: 20 / 16 chunks of 2 of 4 worlds = 0.625
+    assert bench_train.computed_share(4, 2, 0.5) == pytest.approx(0.625)
+    assert bench_train.computed_share(1, 1, 0.3) == pytest.approx(0.3)
+    assert bench_train.computed_share(64, 64, 0.5) == pytest.approx(1.0)
+    row = {"act_gflop_dlan": 100.0, "act_gflop_high": 10.0, "act_gflop_option": 40.0}
+    assert bench_train.chunked_acting_gflops(dict(row), 4, 0) == 140.0
+    assert bench_train.chunked_acting_gflops(dict(row), 4, 2, 0.5) == pytest.approx(10 + 62.5 + 25.0)
+    assert bench_train.chunked_acting_gflops(dict(row), 1, 1, 0.25) == pytest.approx(10 + 25 + 30)

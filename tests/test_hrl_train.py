@@ -58,9 +58,12 @@ def _task():
 
 
 def _config(epochs=1):
+    """The small preset with 2-episode phases; acting runs the oracle option and the push maps
+    only on the worlds that use them (``act_chunk=1``, the cpu preset's), so that the runs of
+    this file take that path end to end."""
     cfg = hrl_train.preset_config("small", progress=False)
     return hrl_train.with_hrl(cfg, epochs=epochs, episodes_per_epoch=2, validation_episodes=2,
-                              test_episodes=2)
+                              test_episodes=2, act_chunk=1)
 
 
 def numpy_variables(config, seed=0):
@@ -98,6 +101,11 @@ def test_config_checks():
             == cfg.checkpoint_config())
     with pytest.raises(ValueError, match="push_maps"):
         hrl_train.with_hrl(cfg, push_maps="some")
+    assert (default.hrl.act_chunk, hrl_train.preset_config("cpu").hrl.act_chunk,
+            cfg.hrl.act_chunk) == (8, 1, 0)
+    assert hrl_train.with_hrl(cfg, act_chunk=3).checkpoint_config() == cfg.checkpoint_config()
+    with pytest.raises(ValueError, match="act_chunk"):
+        hrl_train.with_hrl(cfg, act_chunk=-1)
 
 
 def test_methods_and_ablation_names():

@@ -294,6 +294,69 @@ def test_policy_step_high_level_modes(state):
     np.testing.assert_array_equal(step("implicit-greedy", low, 1.0), step("learned", None, 1.0))
 
 
+def test_chunked_acting_equals_every_world(state):
+    """``HRLConfig.act_chunk``: the option only on the worlds that want pick&place and the push
+    maps only on greedy pushes, N worlds per pass, execute the same actions as every network
+    on every world; the stored push of a pick&place (read by no loss) may differ."""
+    import dataclasses
+
+    from hclm_jax.env.env import PUSH, Action
+    from hclm_jax.training import hrl_train
+
+    rng = np.random.default_rng(1)
+    height = np.zeros((B, 32, 16), np.float32)
+    height[:, 12:20, 4:12] = 0.04
+    world = _World(_Obs(jnp.asarray(rng.integers(0, 255, (B, 32, 16, 3)), jnp.uint8),
+                        jnp.asarray(height)), jnp.arange(B, dtype=jnp.int32))
+
+    def option(key, w):  # world 1 refuses (a fallback push); the action names its world
+        p = jnp.stack([w.steps, w.steps + 1]).astype(jnp.int32)
+        return (Action(primitive=jnp.int32(1), p0=p, p1=p + 2,
+                       rot=jax.random.randint(key, (), 0, 36)), w.steps != 1)
+
+    def step(mode, chunk, key, eps_high, eps_push):
+        cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(
+            CONFIG.hrl, high_level=mode, act_chunk=chunk))
+        fn = jax.jit(lambda k: hrl_train.policy_step(cfg, 1, option, None, state.variables, k,
+                                                     world, jnp.float32(eps_high),
+                                                     jnp.float32(eps_push)))
+        return jax.tree.map(np.asarray, fn(jax.random.key(key)))
+
+    seen = set()
+    for mode in ("learned", "alternating"):
+        for key, eps_high, eps_push in ((0, 0.0, 0.0), (1, 0.5, 0.5), (2, 1.0, 0.3)):
+            want_a, want_r = step(mode, 0, key, eps_high, eps_push)
+            for chunk in (1, 3):
+                a, r = step(mode, chunk, key, eps_high, eps_push)
+                for name in ("primitive", "p0", "p1", "rot"):
+                    np.testing.assert_array_equal(getattr(a, name), getattr(want_a, name), name)
+                for name in ("a_high", "is_random_push", "fallback", "rgb", "height"):
+                    np.testing.assert_array_equal(r[name], want_r[name], name)
+                pushed = want_a.primitive == PUSH
+                for name in ("push_k", "push_u", "push_v"):
+                    np.testing.assert_array_equal(r[name][pushed], want_r[name][pushed], name)
+            seen.update((int(p), bool(f), bool(x)) for p, f, x in zip(
+                want_a.primitive, want_r["fallback"], want_r["is_random_push"]))
+    # the cases above include pick&places, greedy and exploring pushes, and a fallback push
+    assert {p for p, _, _ in seen} == {0, 1} and any(f for _, f, _ in seen)
+    assert {x for p, _, x in seen if p == PUSH} == {True, False}
+
+
+def test_map_needed_computes_only_needed_rows():
+    """``hrl.map_needed``: needed rows get ``fn``'s values, rows never computed get zeros, and
+    the number of calls is ceil(needed / chunk)."""
+    x = jnp.arange(7.0)[:, None] * jnp.ones((7, 2))
+    need = jnp.array([True, False, True, True, False, False, True])
+    out = np.asarray(hrl.map_needed(lambda a: a * 10 + 1, need, (x,), 2))
+    np.testing.assert_array_equal(out[np.asarray(need)], np.asarray(x)[np.asarray(need)] * 10 + 1)
+    np.testing.assert_array_equal(out[[4, 5]], 0)  # never in a chunk with a needed row
+    assert np.all(np.asarray(hrl.map_needed(lambda a: a + 1, jnp.zeros(7, bool), (x,), 3)) == 0)
+    calls = []
+    hrl.map_needed(lambda a: jax.debug.callback(lambda: calls.append(1)) or a, need, (x,), 3)
+    jax.effects_barrier()
+    assert len(calls) == 2
+
+
 def test_romannet_demo_push_network_updates_with_tpg():
     """The RoManNet-demo configuration (GR-ConvNet push maps, TPG square target, alternating
     high level): an update on a rewarded push changes only the push network and moves the Q of

@@ -137,10 +137,12 @@ def test_report_keeps_pile_layout_rows_apart_and_labelled(tmp_path):
     labels = {"preset": "cpu", "scale": "cpu", "pick_place_option_kind": "bc",
               "clip_weights_used": False}
     pile = ["task.clutter.layout=pile"]
-    _write(runs / "hclm-pile" / "results.json",
+    _write(runs / "hclm-pile" / "results.json",  # with its Pick&Place-only comparison
            {"task": task, "method": "hclm", "test_success_rate": 0.5, "task_settings": pile,
             "test_mean_episode_length": 6.0, "test_episodes": 100, "device": "cpu",
-            "pick_place_option": "bc two-stream x (step 500)", **labels})
+            "pick_place_option": "bc two-stream x (step 500)",
+            "pick_place_only_success_rate": 0.58, "pick_place_only_mean_episode_length": 7.0,
+            **labels})
     _write(runs / "hclm-pile" / "evaluate-clutter16.json",  # evaluate_run: the run's settings
            {"task": task, "trained_on": task, "method": "hclm", "n_additional": 16,
             "task_settings": pile, "epoch": 3, "success_rate": 0.25, "mean_episode_length": 8.0,
@@ -161,7 +163,7 @@ def test_report_keeps_pile_layout_rows_apart_and_labelled(tmp_path):
     assert rows == [
         f"| {task} | HCLM | cpu, option bc, CLIP no | - | - | - | - | - | 65 |",
         f"| {task} | HCLM | cpu, option bc, CLIP no, pile layout | 50 | - | - | - | - | 25 |",
-        f"| {task} | Pick&Place-only | cpu, option bc, CLIP no, pile layout | - | - | - | 30 | - | - |"]
+        f"| {task} | Pick&Place-only | cpu, option bc, CLIP no, pile layout | 58 | - | - | 30 | - | - |"]
     assert "pile layout" in gen_cpu.split("|")[0]  # the table's note says what the label means
 
 

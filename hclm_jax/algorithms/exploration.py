@@ -95,6 +95,13 @@ def _is_explore(key: Array, epsilon: Array) -> Array:
     return jax.random.uniform(key, (), jnp.float32) < epsilon
 
 
+def push_explores(key: Array, epsilon: Array) -> Array:
+    """[] bool: whether ``select_push(key, ..., epsilon)`` explores (its ``is_random``), drawn
+    from the same key before any Q map exists, so that a caller computes push maps only for
+    the greedy pushes (``hrl.act_push``)."""
+    return _is_explore(jax.random.split(key)[0], epsilon)
+
+
 def select_push(key: Array, q_push: Array, epsilon: Array, valid: Array | None = None) -> PushChoice:
     """Epsilon-greedy push over all bins and pixels.
 
@@ -112,7 +119,7 @@ def select_push(key: Array, q_push: Array, epsilon: Array, valid: Array | None =
     """
     chex.assert_rank(q_push, 3)
     chex.assert_rank(epsilon, 0)
-    key_explore, key_pixel = jax.random.split(key)
+    _, key_pixel = jax.random.split(key)
     shape = q_push.shape
     greedy = jnp.argmax(q_push.reshape(-1))
     if valid is None:
@@ -122,7 +129,7 @@ def select_push(key: Array, q_push: Array, epsilon: Array, valid: Array | None =
         allowed = jnp.where(jnp.any(allowed), allowed, True)
     logits = jnp.where(allowed.reshape(-1), 0.0, -jnp.inf)
     random = jax.random.categorical(key_pixel, logits)
-    is_random = _is_explore(key_explore, epsilon)
+    is_random = push_explores(key, epsilon)
     k, u, v = jnp.unravel_index(jnp.where(is_random, random, greedy), shape)
     return PushChoice(k=k.astype(jnp.int32), u=u.astype(jnp.int32), v=v.astype(jnp.int32),
                       is_random=is_random)

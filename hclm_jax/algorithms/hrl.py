@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import chex
 import flax.struct
@@ -399,6 +399,11 @@ def _decide(key, q_push, q_high, height, epsilon_high, epsilon_push, *, valid,
             config: HRLTrainConfig) -> tuple[exploration.HighLevelChoice, exploration.PushChoice]:
     key_high, key_push = jax.random.split(key)
     high = exploration.select_high_level(key_high, q_high, epsilon_high)
+    return high, _decide_push(key_push, q_push, height, epsilon_push, valid=valid, config=config)
+
+
+def _decide_push(key_push, q_push, height, epsilon_push, *, valid,
+                 config: HRLTrainConfig) -> exploration.PushChoice:
     exp_cfg = config.hrl.exploration
     allowed = valid
     if exp_cfg.random_push_on_objects:
@@ -406,9 +411,8 @@ def _decide(key, q_push, q_high, height, epsilon_high, epsilon_push, *, valid,
         allowed = valid & exploration.object_mask(heights, exp_cfg.object_height_threshold)
         # No object anywhere: random pushes anywhere in the image (not in the padding).
         allowed = jnp.where(jnp.any(allowed), allowed, valid)
-    push = exploration.select_push(key_push, jnp.where(valid, q_push, -jnp.inf), epsilon_push,
+    return exploration.select_push(key_push, jnp.where(valid, q_push, -jnp.inf), epsilon_push,
                                    allowed)
-    return high, push
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -441,3 +445,90 @@ def act(variables: dict, key: Array, obs: Array, epsilon_high: Array, epsilon_pu
     q_push_max = jnp.max(dlan.invalid_to(out.q_push, config.dlan), axis=(1, 2, 3))
     return HRLAction(high=high, push=push, pixel=jnp.stack([row, col], axis=-1), rot=push.k,
                      q_high=out.q_high, q_push_max=q_push_max)
+
+
+# -- acting on the worlds that need each network (``HRLConfig.act_chunk``, issue 12) -------------
+
+def map_needed(fn: Callable, need: Array, args: tuple, chunk: int):
+    """``fn(*args)`` for the rows where ``need`` [B] is True, ``chunk`` rows at a time.
+
+    The needed rows go first (in row order) and run in ``ceil(sum(need) / chunk)`` calls of
+    ``fn`` on ``chunk`` rows each, a ``lax.fori_loop`` whose trip count is data-dependent, so a
+    batch where few rows need ``fn`` does little work (one compiled body of ``chunk`` rows).
+
+    Args:
+      fn: batched function of ``args`` (pytrees of [chunk, ...] leaves) to a pytree of
+        [chunk, ...] leaves; rows must not depend on each other.
+      need: [B] bool.
+      args: tuple of pytrees with [B, ...] leaves.
+      chunk: rows per call, >= 1.
+    Returns:
+      ``fn``'s outputs at [B, ...]: computed where ``need`` (and in the other rows that share
+      the last chunk), zeros in the rows never computed.
+    """
+    b = need.shape[0]
+    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
+    # Out-of-range row b pads the last chunk: read as row b - 1 (clipped), its result dropped.
+    order = jnp.concatenate([order, jnp.full((-b % chunk,), b, jnp.int32)])
+    n_calls = (jnp.sum(need, dtype=jnp.int32) + chunk - 1) // chunk
+
+    def rows(idx):
+        idx = jnp.minimum(idx, b - 1)
+        return jax.tree.map(lambda a: a[idx], args)
+
+    spec = jax.eval_shape(lambda a: fn(*a), rows(order[:chunk]))
+    out = jax.tree.map(lambda x: jnp.zeros((b, *x.shape[1:]), x.dtype), spec)
+
+    def body(i, out):
+        idx = jax.lax.dynamic_slice_in_dim(order, i * chunk, chunk)
+        return jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, fn(*rows(idx)))
+
+    return jax.lax.fori_loop(0, n_calls, body, out)
+
+
+def _per_world_keys(key: Array, b: int) -> tuple[Array, Array]:
+    """``act``'s per-observation (high-level key, push key), [B] each."""
+    pairs = jax.vmap(jax.random.split)(jax.random.split(key, b))
+    return pairs[:, 0], pairs[:, 1]
+
+
+def act_high(variables: dict, key: Array, obs: Array, epsilon_high: Array,
+             epsilon_push: Array, config: HRLTrainConfig
+             ) -> tuple[exploration.HighLevelChoice, Array, Array]:
+    """The first half of ``act`` with its random draws: the high-level choice from one
+    unrotated pass (``DLAN.q_high_only``) and whether each push would explore.
+
+    Args: as ``act``.
+    Returns:
+      (high [B] ``HighLevelChoice``, push_is_random [B] bool: ``act``'s ``push.is_random``,
+      q_high [B, 2]).
+    """
+    q_high = dlan.make_network(config.dlan).apply(variables, obs, method="q_high_only")
+    key_high, key_push = _per_world_keys(key, obs.shape[0])
+    eps_h = jnp.asarray(epsilon_high, jnp.float32)
+    high = jax.vmap(exploration.select_high_level, in_axes=(0, 0, None))(key_high, q_high, eps_h)
+    is_random = jax.vmap(exploration.push_explores, in_axes=(0, None))(
+        key_push, jnp.asarray(epsilon_push, jnp.float32))
+    return high, is_random, q_high
+
+
+def act_push(variables: dict, key: Array, obs: Array, epsilon_push: Array, need: Array,
+             chunk: int, config: HRLTrainConfig) -> tuple[exploration.PushChoice, Array]:
+    """The second half of ``act``: push maps only where ``need`` [B] (``map_needed``, ``chunk``
+    observations per pass), then ``act``'s push choice with the same key.
+
+    A row with ``need`` False gets zero maps: its choice is right only if it explores (pass
+    ``need = executes a push & ~push_is_random`` from ``act_high``).
+
+    Returns:
+      (push [B] ``PushChoice``, pixel [B, 2] image pixel where the push starts).
+    """
+    net = dlan.make_network(config.dlan)
+    q_push = map_needed(lambda x: net.apply(variables, x).q_push, need, (obs,), chunk)
+    height = obs[..., 3] * DEPTH_STD + DEPTH_MEAN
+    _, key_push = _per_world_keys(key, obs.shape[0])
+    push = jax.vmap(functools.partial(_decide_push, valid=dlan.valid_push_mask(config.dlan),
+                                      config=config), in_axes=(0, 0, 0, None))(
+        key_push, q_push, height, jnp.asarray(epsilon_push, jnp.float32))
+    row, col, _ = dlan.map_to_image_pixel(push.k, push.u, push.v, config.dlan)
+    return push, jnp.stack([row, col], axis=-1)

@@ -226,6 +226,18 @@ class HRLConfig:
         slower (docs/design-notes.md "Push maps for push transitions only"), hence "batch" for
         the CPU presets and the tests. The logged ``train/q_push_max`` is then the mean over
         the batch's push transitions.
+      act_chunk: how a batched decision runs its networks (``hrl_runtime.policy_step``). 0
+        (default): DLAN's high level and every rotated push map, and the pick&place option, on
+        every world, in one batched pass each (``hrl.act``), whatever each world then executes.
+        N > 0 (ours; the ``cpu`` preset's 1, ``default``'s 8): the high level on every world
+        (one unrotated pass), then the option only on the worlds that chose pick&place and the
+        push maps only on the worlds that execute a greedy push (exploring pushes and
+        pick&places need none), N worlds per pass (``hrl.map_needed``: a loop with as many
+        passes as needed). The executed actions are those of 0 to float rounding
+        (tests/test_hrl_update.py); only a pick&place transition's stored push (k, u, v),
+        which no loss reads (X(a) = 0), differs. Ignored (every world) with
+        ``high_level="implicit-greedy"``, which compares every world's push maps with the
+        option's value.
       pick_place_failure_bootstrap: True = a pick&place that earns R_t <= 0 without ending the
         episode still bootstraps in the HIGH-LEVEL target, y_t^H = R_t + gamma * max_a'
         Q_H(o_t, a') (eta taken as 1 for pick&place only; pushes and the push map keep the
@@ -258,6 +270,7 @@ class HRLConfig:
     high_level: str = "learned"
     online_rotations: str = "touched"
     push_maps: str = "batch"
+    act_chunk: int = 0
     pick_place_failure_bootstrap: bool = False
 
     @property
@@ -286,6 +299,7 @@ class HRLConfig:
         for name in ("epochs", "episodes_per_epoch", "validation_episodes", "test_episodes",
                      "updates_per_step", "target_update_period"):
             check.positive_int(self, name)
+        check.non_negative_int(self, "act_chunk", note="worlds per pass; 0 = every world")
         check.real(self, "task_failure_reward", high=0)
         for name, kind in (("seq", SEQConfig), ("exploration", ExplorationConfig),
                            ("replay", ReplayConfig)):

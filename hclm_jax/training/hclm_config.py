@@ -119,13 +119,14 @@ class HCLMConfig:
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
         validation/test episodes), the option's path, the progress bars and
-        ``hrl.push_maps`` (equal results either way). ``option_network``
+        ``hrl.push_maps`` and ``hrl.act_chunk`` (equal results either way). ``option_network``
         is recorded only when it is not the default "transporter", so that runs written before
         the field existed resume, and ``config_from_checkpoint`` rebuilds the option's kind."""
         d = checkpoints.to_jsonable(self)
         for k in ("epochs", "validation_episodes", "test_episodes"):
             d["train"]["hrl"].pop(k)
-        d["train"]["hrl"].pop("push_maps")  # how the update computes, not what: either resumes
+        for k in ("push_maps", "act_chunk"):  # how it computes, not what: either resumes
+            d["train"]["hrl"].pop(k)
         d.pop("pick_place_checkpoint")
         if self.option_network == "transporter":
             d.pop("option_network")
@@ -146,7 +147,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
       ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
       (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8)
       but ``push_maps="push-transitions"`` (push maps in the update for push transitions
-      only).
+      only) and ``act_chunk=8`` (acting runs the option and the push maps only on the worlds
+      that use them, 8 at a time).
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
@@ -160,7 +162,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
       run with these values validated at 60 % after epoch 3), TSUS tau = 1 epoch (5 of the 6
       epochs in stage two), push epsilon annealed over 3 epochs, target period 50 updates; SEQ's
       pixel constants scaled to the coarser pixels (k_x 2, k_y 1, sigma 1 / 0.5: the same 2.5 cm
-      by 1 cm region as the paper-scale 8 / 3 at 3.125 mm).
+      by 1 cm region as the paper-scale 8 / 3 at 3.125 mm); ``act_chunk=1`` (the one world
+      runs only the network it uses: the option, or the push maps of a greedy push).
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
@@ -179,7 +182,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                        validation_episodes=10, test_episodes=100, target_update_period=50,
                        seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
                        exploration=ExplorationConfig(push_epsilon_decay_epochs=3.0),
-                       replay=ReplayConfig(buffer_size=2000, batch_size=4, min_size=8))
+                       replay=ReplayConfig(buffer_size=2000, batch_size=4, min_size=8),
+                       act_chunk=1)
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=1, obs_stride=stride,
                           pick_place_checkpoint=pick_place_checkpoint, compare_pick_place_only=True)
     elif preset == "small":
@@ -196,7 +200,9 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     else:  # bfloat16 compute on a GPU (presets.compute_dtype: mixed precision, issue 12)
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
                                                    dtype=presets.compute_dtype(preset)))
-        hc = HRLConfig(push_maps="push-transitions")  # docs/design-notes.md, issue 12 item 2
+        # docs/design-notes.md, issue 12 items 2 ("Push maps for push transitions only") and 5
+        # ("Acting runs each network only on the worlds that use it")
+        hc = HRLConfig(push_maps="push-transitions", act_chunk=8)
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})

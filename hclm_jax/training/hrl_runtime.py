@@ -61,6 +61,8 @@ def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: Pi
     ("implicit-greedy": ``valued_option(key, state)`` gives the action and its value from one
     network pass and stands in for ``pick_place_policy``; None: the value is 1 where the option
     acts, 0 where it refuses), or the step parity ("alternating": pick&place on even steps).
+    With ``hrl.act_chunk > 0`` (not for "implicit-greedy") each network runs only on the worlds
+    that use it (``_policy_step_chunked``); the executed actions are the same.
 
     Returns:
       (Action [B], record): ``a_high`` [B] executed high-level action, ``push_k/u/v`` [B] push in
@@ -70,11 +72,14 @@ def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: Pi
     k_dlan, k_pp = jax.random.split(key)
     rgb, height = dlan_view(state.obs.rgb, state.obs.height, stride)
     x = workspace.network_input(rgb, height.astype(jnp.float32))
+    mode, chunk = train_config.hrl.high_level, train_config.hrl.act_chunk
+    if chunk and mode != "implicit-greedy":
+        return _policy_step_chunked(train_config, stride, pick_place_policy, variables, k_dlan,
+                                    k_pp, state, x, rgb, height, epsilon_high, epsilon_push)
     a = hrl.act(variables, k_dlan, x, epsilon_high, epsilon_push, train_config)
     b = x.shape[0]
     pp_keys = jax.random.split(k_pp, b)
     want_pp = a.high.action == HIGH_LEVEL_PICK_PLACE
-    mode = train_config.hrl.high_level
     if mode == "implicit-greedy" and valued_option is not None:
         pp, pp_valid, value = jax.vmap(valued_option)(pp_keys, state)
     else:
@@ -86,19 +91,51 @@ def policy_step(train_config: HRLTrainConfig, stride: int, pick_place_policy: Pi
         value = jnp.asarray(value, jnp.float32)
         want_pp = jnp.where(a.high.is_random, want_pp, value >= a.q_push_max)
     do_pp = want_pp & jnp.asarray(pp_valid, bool)
-    push_p0 = dlan_to_env_pixel(a.pixel, stride)
+    return _combine(do_pp, want_pp, pp, a.push, a.pixel, stride, rgb, height)
+
+
+def _combine(do_pp, want_pp, pp: Action, push, pixel, stride: int, rgb, height
+             ) -> tuple[Action, dict]:
+    """``policy_step``'s executed actions and record from the option's and DLAN's choices."""
+    push_p0 = dlan_to_env_pixel(pixel, stride)
     action = Action(
         primitive=jnp.where(do_pp, PICK_PLACE, PUSH).astype(jnp.int32),
         p0=jnp.where(do_pp[:, None], jnp.asarray(pp.p0, jnp.int32), push_p0),
         p1=jnp.where(do_pp[:, None], jnp.asarray(pp.p1, jnp.int32), 0),
-        rot=jnp.where(do_pp, jnp.asarray(pp.rot, jnp.int32), a.rot).astype(jnp.int32))
+        rot=jnp.where(do_pp, jnp.asarray(pp.rot, jnp.int32), push.k).astype(jnp.int32))
     record = {
         "a_high": jnp.where(do_pp, HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH).astype(jnp.int32),
-        "push_k": a.push.k, "push_u": a.push.u, "push_v": a.push.v,
-        "is_random_push": a.push.is_random, "fallback": want_pp & ~do_pp,
+        "push_k": push.k, "push_u": push.u, "push_v": push.v,
+        "is_random_push": push.is_random, "fallback": want_pp & ~do_pp,
         "rgb": rgb, "height": height,
     }
     return action, record
+
+
+def _policy_step_chunked(train_config: HRLTrainConfig, stride: int,
+                         pick_place_policy: PickPlacePolicy, variables: dict, k_dlan: Array,
+                         k_pp: Array, state: EnvState, x: Array, rgb: Array, height: Array,
+                         epsilon_high: Array, epsilon_push: Array) -> tuple[Action, dict]:
+    """``policy_step`` with ``hrl.act_chunk = N > 0``: each network only on the worlds that use
+    it (``HRLConfig.act_chunk``), N worlds per pass, with ``hrl.act``'s random draws.
+
+    1. DLAN's high level on every world (``hrl.act_high``), and whether each push explores;
+    2. the option on the worlds that want pick&place (the high level's, or the step parity's
+       with ``high_level="alternating"``);
+    3. the push maps on the worlds that execute a greedy push: those that chose push, and
+       those whose option refused (the fallback push), unless the push explores.
+    """
+    chunk = train_config.hrl.act_chunk
+    high, push_random, _ = hrl.act_high(variables, k_dlan, x, epsilon_high, epsilon_push,
+                                        train_config)
+    pp_keys = jax.random.split(k_pp, x.shape[0])
+    want_pp = (state.steps % 2 == 0 if train_config.hrl.high_level == "alternating"
+               else high.action == HIGH_LEVEL_PICK_PLACE)
+    pp, pp_valid = hrl.map_needed(jax.vmap(pick_place_policy), want_pp, (pp_keys, state), chunk)
+    do_pp = want_pp & jnp.asarray(pp_valid, bool)
+    push, pixel = hrl.act_push(variables, k_dlan, x, epsilon_push, ~do_pp & ~push_random,
+                               chunk, train_config)
+    return _combine(do_pp, want_pp, pp, push, pixel, stride, rgb, height)
 
 
 def transition_spec(config: HCLMConfig) -> dict:
