@@ -9,7 +9,8 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
   run in turn under a ``lax.cond`` each, the FLOPs are the expected ones at ``--push-share``
   push transitions (``bench_hclm``);
 - with ``--iters N > 0``: the measured updates/s of N updates on real (random) inputs after one
-  untimed call, on whatever device JAX uses;
+  untimed call, on whatever device JAX uses; for HCLM also the acting's measured
+  world-decisions/s with ``act_chunk`` 0 and the preset's (``acting_rate``);
 - a projection of the preset's full protocol on one H100 (``projection``), three parts with
   no overlap assumed:
 
@@ -37,6 +38,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+from typing import NamedTuple
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard, before JAX starts)
 import jax
@@ -213,6 +215,56 @@ def chunked_acting_gflops(row: dict, worlds: int, chunk: int,
             + computed_share(worlds, chunk, 1.0 - push_share) * row["act_gflop_option"])
 
 
+def acting_rate(config, option_config, iters: int, chunks=None) -> dict:
+    """Measured world-decisions/s of HCLM's ``policy_step`` on ``config.num_envs`` worlds, once
+    per ``HRLConfig.act_chunk`` in ``chunks`` (default: 0 and the config's own), on whatever
+    device JAX uses: random observations (a block in each heightmap), random-init DLAN and
+    two-stream option (``option_config``, no CLIP weights), epsilon_high 1 and epsilon_push 0
+    (training's random high level, greedy pushes: about half the worlds run each network).
+
+    Returns ``{"act_decisions_per_s": {chunk: rate}, "act_compile_s": {chunk: s}}``."""
+    from hclm_jax.training import bc_policy
+
+    b = config.num_envs
+    h, w = workspace.IMAGE_SHAPE
+    rng = np.random.default_rng(0)
+    height = np.zeros((b, h, w), np.float32)
+    height[:, h // 3:h // 3 + 12, w // 3:w // 3 + 12] = 0.04
+    world = _World(_Obs(jnp.asarray(rng.integers(0, 255, (b, h, w, 3)), jnp.uint8),
+                        jnp.asarray(height)), jnp.arange(b, dtype=jnp.int32))
+    nets = bc_train.make_networks(option_config, 1e-4)
+    agent = bc_policy.TransporterAgent.from_state(
+        option_config, bc_train.init_train_state(nets, jax.random.key(2), load_clip=False))
+    tc = hrl_train.static_train_config(config)
+    variables = hrl.init_train_state(jax.random.key(1), tc, jnp.zeros((1, *tc.dlan.image_shape, 6),
+                                                                      jnp.float32)).variables
+    one, zero = jnp.float32(1.0), jnp.float32(0.0)
+    rates, compiles = {}, {}
+    for chunk in sorted({0, config.hrl.act_chunk} if chunks is None else set(chunks)):
+        cfg = hrl_train.static_train_config(hrl_train.with_hrl(config, act_chunk=chunk))
+        step = jax.jit(functools.partial(hrl_train.policy_step, cfg, config.obs_stride,
+                                         agent.policy, None))
+        t0 = time.perf_counter()
+        jax.block_until_ready(step(variables, jax.random.key(0), world, one, zero))
+        compiles[chunk] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i in range(iters):
+            out = step(variables, jax.random.key(i + 1), world, one, zero)
+        jax.block_until_ready(out)
+        rates[chunk] = b * iters / (time.perf_counter() - t0)
+    return {"act_decisions_per_s": rates, "act_compile_s": compiles}
+
+
+class _Obs(NamedTuple):
+    rgb: jax.Array
+    height: jax.Array
+
+
+class _World(NamedTuple):  # what policy_step and the BC option read of an EnvState
+    obs: _Obs
+    steps: jax.Array
+
+
 def bench_bc(method: str, preset: str, iters: int, assumptions: dict) -> dict:
     cfg = bc_train.preset_config(preset, method=method)
     nets = bc_train.make_networks(cfg.network, cfg.bc.learning_rate)
@@ -315,6 +367,8 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
                                                              batch, epoch), iters)
     option = bc_train.preset_config(preset, method="two-stream").network  # HCLM's option
     row.update(acting_gflops(tc, option))
+    if iters > 0:
+        row.update(acting_rate(config, option, iters))
     n, w = EPISODE_LENGTH, config.num_envs
     act = chunked_acting_gflops(row, w, hc.act_chunk)
     # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
@@ -362,6 +416,9 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                           f"{row['temp_gb']:>8.2f} {row['argument_gb']:>7.2f} "
                           f"{row['compile_s']:>9.1f} {ups if ups is None else round(ups, 3)!s:>7} "
                           f"{row['projected_total_min']:>8.1f} {_parts(row):>16}")
+                    if row.get("act_decisions_per_s"):
+                        print("    acting, world-decisions/s by act_chunk: " + ", ".join(
+                            f"{c}: {r:.2f}" for c, r in row["act_decisions_per_s"].items()))
                 row.update(device=device, assumptions={
                     **assumptions, "episode_length_hclm": EPISODE_LENGTH,
                     "gpu_env_batch_s": {str(k): v for k, v in GPU_ENV_BATCH_S.items()},

@@ -96,3 +96,17 @@ def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network
     assert bench_train.chunked_acting_gflops(dict(row), 4, 0) == 140.0
     assert bench_train.chunked_acting_gflops(dict(row), 4, 2, 0.5) == pytest.approx(10 + 62.5 + 25.0)
     assert bench_train.chunked_acting_gflops(dict(row), 1, 1, 0.25) == pytest.approx(10 + 25 + 30)
+
+
+def test_acting_rate_times_the_policy_step():
+    """``acting_rate``: the small preset's policy step with one world per pass
+    (``act_chunk=1``), compiled and timed (a positive, finite rate)."""
+    import math
+
+    from hclm_jax.training import bc_train, hrl_train
+
+    cfg = hrl_train.preset_config("small")
+    out = bench_train.acting_rate(cfg, bc_train.preset_config("small", method="two-stream").network,
+                                  1, chunks=(1,))
+    assert set(out["act_decisions_per_s"]) == set(out["act_compile_s"]) == {1}
+    assert all(math.isfinite(r) and r > 0 for r in out["act_decisions_per_s"].values())

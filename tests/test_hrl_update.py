@@ -355,6 +355,10 @@ def test_map_needed_computes_only_needed_rows():
     hrl.map_needed(lambda a: jax.debug.callback(lambda: calls.append(1)) or a, need, (x,), 3)
     jax.effects_barrier()
     assert len(calls) == 2
+    # chunk >= B: one pass over every row when any row needs it (a lax.cond), else none
+    every = jax.jit(lambda n: hrl.map_needed(lambda a: a * 10 + 1, n, (x,), 7))
+    np.testing.assert_array_equal(np.asarray(every(need)), np.asarray(x) * 10 + 1)
+    assert np.all(np.asarray(every(jnp.zeros(7, bool))) == 0)
 
 
 def test_romannet_demo_push_network_updates_with_tpg():

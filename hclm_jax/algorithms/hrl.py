@@ -455,6 +455,9 @@ def map_needed(fn: Callable, need: Array, args: tuple, chunk: int):
     The needed rows go first (in row order) and run in ``ceil(sum(need) / chunk)`` calls of
     ``fn`` on ``chunk`` rows each, a ``lax.fori_loop`` whose trip count is data-dependent, so a
     batch where few rows need ``fn`` does little work (one compiled body of ``chunk`` rows).
+    With ``chunk >= B`` it is one ``lax.cond``: ``fn`` on all B rows if any needs it, else
+    nothing. (A loop would not do there: its one chunk's rows would not depend on the loop
+    counter, and XLA hoists such loop-invariant work out of the loop, running it always.)
 
     Args:
       fn: batched function of ``args`` (pytrees of [chunk, ...] leaves) to a pytree of
@@ -467,6 +470,10 @@ def map_needed(fn: Callable, need: Array, args: tuple, chunk: int):
       the last chunk), zeros in the rows never computed.
     """
     b = need.shape[0]
+    if chunk >= b:  # one pass over the whole batch, or none: a real branch
+        zeros = lambda: jax.tree.map(  # noqa: E731
+            lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(lambda a: fn(*a), args))
+        return jax.lax.cond(jnp.any(need), lambda: fn(*args), zeros)
     order = jnp.argsort(~need, stable=True).astype(jnp.int32)
     # Out-of-range row b pads the last chunk: read as row b - 1 (clipped), its result dropped.
     order = jnp.concatenate([order, jnp.full((-b % chunk,), b, jnp.int32)])
