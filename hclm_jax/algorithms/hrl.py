@@ -16,6 +16,9 @@ Module-level, pure and jittable (brax / purejaxrl style; bind the config with
   new replay priorities (jitted, ``config`` static).
 - ``act(variables, key, obs, epsilon_high, epsilon_push, config)``: batched epsilon-greedy
   high-level action and push.
+- ``act_high`` and ``act_push``: the same decision in two halves with the same random draws,
+  push maps only for the observations that need them (``map_needed``; the acting of
+  ``HRLConfig.act_chunk > 0``, ``hrl_runtime.policy_step``).
 
 Loss of one transition i (o_tm1, a^H, push (k, u, v), Psi, r_t, done_t, o_t), weighted by its
 PER importance weight w_i and averaged over the batch B:
