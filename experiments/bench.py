@@ -415,6 +415,9 @@ def main(argv=None):
                         "for push-maps=push-transitions (default 0.56, measured)")
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
+    p.add_argument("--profile", default=None, metavar="DIR",
+                   help="--what train with --iters > 0: write a Perfetto trace of two more "
+                        "updates of each row under DIR (one subdirectory per row)")
     p.add_argument("--env-steps-per-s", type=float, default=None,
                    help="--what train: every env world-step at this fixed rate on the GPU "
                         "(default: the batched env seconds measured alone on one H200, scaled "
@@ -452,9 +455,12 @@ def main(argv=None):
                 or not 0 <= push_share <= 1):
             p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
                     "> 0 and --iters >= 0")
+        if args.profile is not None and args.iters == 0:
+            p.error("--profile traces timed updates: give --iters > 0")
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
-               env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record)
+               env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
+               profile=args.profile)
         return
     if args.what == "devices":
         import jax

@@ -7,7 +7,9 @@
 #
 #   DEADLINE_S  whole campaign, compilation included (default 1500 s = 25 min of a 30-min lease)
 #   PRESET      preset of the training runs: cpu (default: the CPU-scale runs, minutes on a
-#               GPU) or default (the paper's sizes: BC only fits)
+#               GPU) or default (the paper's sizes: on one H200 BC ran at 5 updates/s, so its
+#               6000 updates alone take 20 minutes and nothing trains to the end in a lease)
+#   $CAMPAIGN_BENCH_PRESETS: the presets of bench_train (default: PRESET), e.g. default,cpu
 #   DRY         1: a dry run with the small preset and the smallest settings of every job
 #               (tests/test_gpu_campaign.py runs it on CPU, so that the script cannot break
 #               unnoticed); 0 (default): the real campaign
@@ -74,8 +76,12 @@ if [ "$DRY" = 1 ]; then
   NEED_TRAIN=20
 else
   BENCH_ENV=(--batch-sizes 1,256,4096 --iters 2)
-  # the update modes the training runs use (the "all" rows are CPU-only comparisons)
-  BENCH_TRAIN=(--presets "$PRESET" --online-rotations touched --iters 5)
+  # the update modes the training runs use (the "all" rows are CPU-only comparisons); HCLM
+  # first (its rate is the one a lease must measure), both push-map modes (push-transitions
+  # runs its transitions one at a time, batch all at once: which is faster on a GPU is
+  # unmeasured)
+  BENCH_TRAIN=(--presets "${CAMPAIGN_BENCH_PRESETS:-$PRESET}" --online-rotations touched
+               --algorithms hclm,bc-two-stream --push-maps push-transitions,batch --iters 5)
   BC=()
   HCLM=()
   EVAL=(--episodes 100 --batch-size 50)
@@ -88,17 +94,22 @@ fi
 log "machine: $(tr '\n' ' ' < "$R/machine.txt")"
 log "deadline $DEADLINE_S s, preset $PRESET, dry run $DRY"
 
-job bench_train 60 240 python3 -m experiments.bench --what train "${BENCH_TRAIN[@]}" \
-  --out "$R/bench_train.jsonl"
+job bench_train 60 480 python3 -m experiments.bench --what train "${BENCH_TRAIN[@]}" \
+  --out "$R/bench_train.jsonl" --profile "$R/profile"
+# Perfetto traces (.trace.json.gz) stay; XLA's raw xplane files go when too big to bring back
+find "$R/profile" -name '*.xplane.pb' -size +8M -delete 2>/dev/null
 job bench_env 60 200 python3 -m experiments.bench --what env "${BENCH_ENV[@]}" \
   --out "$R/bench_env.jsonl"
 
 # Training: a third of what is left for BC, the rest for HCLM (its test and the Pick&Place-only
-# comparison need about 5 minutes at the cpu preset on a GPU).
+# comparison need about 5 minutes at the cpu preset on a GPU). BC's budget leaves 5 minutes for
+# its last validation and test: on an H200 each new rollout program compiled in about 2
+# minutes, and a default-preset BC run stopped by its budget at step 500 was killed while
+# validating (2026-12-21).
 bc_s=$(( $(left) / 3 ))
 job bc "$NEED_TRAIN" $(( bc_s + 120 )) python3 -m experiments.train --task $TASK \
   --method two-stream --preset "$PRESET" --run-dir runs/$TASK-two-stream \
-  --time-budget "$(minutes $(( bc_s - 90 )))" --no-progress "${BC[@]}"
+  --time-budget "$(minutes $(( bc_s - 180 )))" --no-progress "${BC[@]}"
 keep runs/$TASK-two-stream bc-two-stream-$TASK
 if [ -f "$WORK/runs/$TASK-two-stream/results.json" ]; then
   hclm_s=$(( $(left) - 240 ))

@@ -98,15 +98,56 @@ def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network
     assert bench_train.chunked_acting_gflops(dict(row), 1, 1, 0.25) == pytest.approx(10 + 25 + 30)
 
 
-def test_acting_rate_times_the_policy_step():
+def test_acting_rate_times_the_policy_step(monkeypatch):
     """``acting_rate``: the small preset's policy step with one world per pass
-    (``act_chunk=1``), compiled and timed (a positive, finite rate)."""
+    (``act_chunk=1``), compiled and timed (a positive, finite rate); a chunk size that fails
+    (here act_chunk 0, made to raise as if out of memory) is recorded and the others stand."""
     import math
 
     from hclm_jax.training import bc_train, hrl_train
 
+    real = hrl_train.policy_step
+
+    def policy_step(cfg, *args):
+        if cfg.hrl.act_chunk == 0:
+            raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory (simulated)")
+        return real(cfg, *args)
+
+    monkeypatch.setattr(bench_train.hrl_train, "policy_step", policy_step)
     cfg = hrl_train.preset_config("small")
     out = bench_train.acting_rate(cfg, bc_train.preset_config("small", method="two-stream").network,
-                                  1, chunks=(1,))
+                                  1, chunks=(0, 1))
     assert set(out["act_decisions_per_s"]) == set(out["act_compile_s"]) == {1}
     assert all(math.isfinite(r) and r > 0 for r in out["act_decisions_per_s"].values())
+    assert out["act_errors"] == {0: "RESOURCE_EXHAUSTED: Out of memory (simulated)"}
+
+
+def test_measured_projection_reads_the_measured_rates():
+    """The device's own projection: updates at the measured updates/s, acting at the measured
+    world-decisions/s of the preset's chunk (else the FLOP-based seconds), the env model's
+    seconds; nothing without a measured update rate."""
+    row = {"projected_updates": 1000.0, "projected_env_steps": 600.0, "projected_act_s": 7.0,
+           "projected_env_s": 50.0, "updates_per_s": 4.0, "act_decisions_per_s": {8: 20.0}}
+    got = bench_train.measured_projection(row, 8)
+    assert got["measured_update_s"] == pytest.approx(250.0)
+    assert got["measured_act_s"] == pytest.approx(30.0) and got["measured_acting"] == "measured"
+    assert got["measured_total_min"] == pytest.approx((250.0 + 30.0 + 50.0) / 60)
+    flops = bench_train.measured_projection(row, 1)  # no rate measured for chunk 1
+    assert flops["measured_act_s"] == 7.0 and flops["measured_acting"] == "flops"
+    assert bench_train.measured_projection({**row, "updates_per_s": None}) == {}
+
+
+def test_timed_updates_can_be_profiled(tmp_path, capsys):
+    """``--profile``: two more calls after the timed ones under ``jax.profiler.trace`` leave a
+    Perfetto trace; ``--profile`` without timed updates is refused."""
+    import jax
+    import jax.numpy as jnp
+
+    f = jax.jit(lambda x: x * 2.0 + 1.0)
+    rate = bench_train._timed(f, lambda out: (jnp.ones(4) if out is None else out,), 2,
+                              tmp_path / "trace")
+    assert rate > 0
+    assert list((tmp_path / "trace").rglob("*.trace.json.gz"))
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--iters", "0", "--profile", str(tmp_path)])
+    assert "give --iters > 0" in capsys.readouterr().err
