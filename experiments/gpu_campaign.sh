@@ -102,14 +102,15 @@ job bench_env 60 200 python3 -m experiments.bench --what env "${BENCH_ENV[@]}" \
   --out "$R/bench_env.jsonl"
 
 # Training: a third of what is left for BC, the rest for HCLM (its test and the Pick&Place-only
-# comparison need about 5 minutes at the cpu preset on a GPU). BC's budget leaves 5 minutes for
-# its last validation and test: on an H200 each new rollout program compiled in about 2
-# minutes, and a default-preset BC run stopped by its budget at step 500 was killed while
-# validating (2026-12-21).
+# comparison need about 5 minutes at the cpu preset on a GPU). BC's --time-budget counts from
+# its first update, so the job's limit leaves about 7.5 minutes beyond it: demo collection
+# (145 s on an H200, mostly compiling) and the last validation and test (each new rollout
+# program compiled in about 2 minutes there; a default-preset BC run given only the budget
+# plus 3.5 minutes was killed while validating, 2026-12-21).
 bc_s=$(( $(left) / 3 ))
 job bc "$NEED_TRAIN" $(( bc_s + 120 )) python3 -m experiments.train --task $TASK \
   --method two-stream --preset "$PRESET" --run-dir runs/$TASK-two-stream \
-  --time-budget "$(minutes $(( bc_s - 180 )))" --no-progress "${BC[@]}"
+  --time-budget "$(minutes $(( bc_s - 330 )))" --no-progress "${BC[@]}"
 keep runs/$TASK-two-stream bc-two-stream-$TASK
 if [ -f "$WORK/runs/$TASK-two-stream/results.json" ]; then
   hclm_s=$(( $(left) - 240 ))
