@@ -190,7 +190,8 @@ def measured_projection(row: dict, act_chunk: int | None = None) -> dict:
     > 0) instead of FLOPs at a share of a peak: its ``projected_updates`` at the measured
     ``updates_per_s``, its ``projected_env_steps`` at the measured world-decisions/s of
     ``act_chunk`` (HCLM; BC: the FLOP-based acting, a few seconds), and the same env seconds as
-    ``projection``. Empty without a measured update rate."""
+    ``projection`` (the GPU env model, or ``--env-steps-per-s``: on a CPU the total mixes this
+    device's network rates with a GPU's env). Empty without a measured update rate."""
     ups = row.get("updates_per_s")
     if not ups:
         return {}
