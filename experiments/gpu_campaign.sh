@@ -24,6 +24,10 @@
 #   6. bc_transporter: Transporter BC on TASK
 # TASK is $CAMPAIGN_TASK (default block-insertion; place-red-in-green is where HCLM learns best at
 # the cpu preset).
+# $CAMPAIGN_JOBS (comma-separated, default all of them) runs only the jobs named, e.g.
+# bench_train,bc,hclm,pp_random_push: bench_env was measured on two leases already, and at the
+# cpu preset HCLM's one world steps at about 2.4 primitives/s on an H200 (batch 1), so its run
+# needs most of a lease.
 # Each training run gets --time-budget so that it still validates, tests and writes
 # results.json before its limit. Run from the repository root. OUT_DIR gets campaign.log (one
 # line per job start / end with elapsed seconds), one log per job, bench JSONL, and
@@ -45,10 +49,18 @@ now() { echo $(( $(date +%s) - T0 )); }
 log() { echo "[$(now) s] $*" | tee -a "$R/campaign.log"; }
 left() { echo $(( DEADLINE_S - $(now) )); }
 minutes() { python3 -c "print(round(max($1, 30) / 60, 2))"; }
-# job NAME NEED_S LIMIT_S CMD...: runs CMD in $WORK if at least NEED_S seconds are left, under
-# min(LIMIT_S, time left); logs to $R/NAME.log.
+ALL_JOBS=bench_train,bench_env,bc,hclm,pp_random_push,bc_transporter
+JOBS=${CAMPAIGN_JOBS:-$ALL_JOBS}
+for j in ${JOBS//,/ }; do
+  case ",$ALL_JOBS," in *",$j,"*) ;; *)
+    echo "CAMPAIGN_JOBS: unknown job '$j'; jobs: $ALL_JOBS" >&2; exit 2 ;; esac
+done
+wanted() { case ",$JOBS," in *",$1,"*) return 0 ;; *) return 1 ;; esac; }
+# job NAME NEED_S LIMIT_S CMD...: runs CMD in $WORK if NAME is in $CAMPAIGN_JOBS and at least
+# NEED_S seconds are left, under min(LIMIT_S, time left); logs to $R/NAME.log.
 job() {
   local name=$1 need=$2 limit=$3; shift 3
+  if ! wanted "$name"; then log "skip $name: not in CAMPAIGN_JOBS"; return 1; fi
   local l; l=$(left)
   if [ "$l" -lt "$need" ]; then log "skip $name: $l s left, needs $need"; return 1; fi
   [ "$limit" -gt "$l" ] && limit=$l

@@ -18,9 +18,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 JOBS = ("bench_train", "bench_env", "bc", "hclm", "pp_random_push", "bc_transporter")
 
 
-def _run(out, deadline, dry="1", timeout=1800):
+def _run(out, deadline, dry="1", timeout=1800, **extra_env):
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT),
-           "CAMPAIGN_WORK": str(out / "work")}
+           "CAMPAIGN_WORK": str(out / "work"), **extra_env}
     return subprocess.run(["bash", str(ROOT / "experiments" / "gpu_campaign.sh"), str(out),
                            str(deadline), "small", dry], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=timeout)
@@ -34,6 +34,17 @@ def test_no_time_left_skips_every_job_and_still_ends(tmp_path):
         assert re.search(rf"skip {name}: -?\d+ s left", log), log
     assert "skip hclm and pp_random_push: no BC option" in log
     assert (tmp_path / "c" / "DONE").exists()
+
+
+def test_campaign_jobs_picks_the_jobs_and_refuses_unknown_names(tmp_path):
+    out = _run(tmp_path / "c", 0, CAMPAIGN_JOBS="bc,bc_transporter")
+    assert out.returncode == 0, out.stderr
+    log = (tmp_path / "c" / "campaign.log").read_text()
+    for name in ("bench_train", "bench_env"):
+        assert f"skip {name}: not in CAMPAIGN_JOBS" in log, log
+    assert re.search(r"skip bc: -?\d+ s left", log) and re.search(r"skip bc_transporter: -?\d+ s left", log)
+    bad = _run(tmp_path / "d", 0, CAMPAIGN_JOBS="bc,hcml")
+    assert bad.returncode == 2 and "unknown job 'hcml'" in bad.stderr
 
 
 def test_tiny_deadline_kills_the_job_at_its_limit_skips_the_rest_and_ends(tmp_path):
