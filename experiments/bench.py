@@ -414,7 +414,8 @@ def main(argv=None):
                    help="--what train: share of push transitions in sampled batches assumed "
                         "for push-maps=push-transitions (default 0.56, measured)")
     p.add_argument("--h100-share", type=float, default=None,
-                   help="--what train: share of the H100 bf16 peak assumed (default 0.3)")
+                   help="--what train: share of the H100 bf16 peak assumed (default 0.077, what "
+                        "the default HCLM update reached on one H200)")
     p.add_argument("--profile", default=None, metavar="DIR",
                    help="--what train with --iters > 0: write a Perfetto trace of two more "
                         "updates of each row under DIR (one subdirectory per row)")
