@@ -95,6 +95,11 @@ def flops_counted() -> bool:
     return jax.default_backend() in FLOPS_COUNTED_ON
 
 
+def _error_message(e: Exception) -> str:
+    """The first line of an exception's message (at most 200 characters), or its type."""
+    return str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+
+
 def xla_analysis(compiled) -> dict:
     """FLOPs, bytes accessed and memory (GB) of a ``jax.stages.Compiled``."""
     cost = compiled.cost_analysis()
@@ -303,7 +308,7 @@ def acting_rate(config, option_config, iters: int, chunks=None) -> dict:
             jax.block_until_ready(out)
             rates[chunk] = b * iters / (time.perf_counter() - t0)
         except Exception as e:  # noqa: BLE001  (recorded; the update's numbers stand)
-            errors[chunk] = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+            errors[chunk] = _error_message(e)
     out = {"act_decisions_per_s": rates, "act_compile_s": compiles}
     return {**out, "act_errors": errors} if errors else out
 
@@ -477,7 +482,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
                                        profile)
                 except Exception as e:  # noqa: BLE001  (report, e.g. out of memory, and go on)
-                    msg = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+                    msg = _error_message(e)
                     row = {"what": "train", "algorithm": alg, "preset": preset, "error": msg}
                     print(f"{alg:<16} {preset:<8} {label:<14} failed: {msg}")
                 else:
