@@ -28,7 +28,8 @@ pixels only (this project's variant before session 6). The paper's baselines use
 option; with a romannet-bc run they are RoManNet-demo's nets under the same policy (ours).
 
 An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
-own pick&place option; ``--n-additional K`` changes the number of grey cubes (6..16) for the
+own pick&place option (a several-seed run, ``--seeds``: each ``seed_S`` on the same episodes,
+the JSON as for BC seeds, with ``epoch`` the seeds' epochs); ``--n-additional K`` changes the number of grey cubes (6..16) for the
 generalization test of the paper's Table III (trained with 6).
 
 ``--set`` changes the evaluation env, dotted: ``task.*`` (the task's config, after
@@ -97,7 +98,9 @@ def main(argv=None) -> int:
     from hclm_jax.training import (bc_train, checkpoints, hrl_train, presets, romannet_bc_train,
                                    seeds)
 
-    if hrl_train.is_hclm_checkpoint(args.checkpoint):
+    from hclm_jax.training import hrl_seeds
+
+    if hrl_train.is_hclm_checkpoint(args.checkpoint) or hrl_seeds.seed_run_dirs(args.checkpoint):
         return _evaluate_hclm(args)
     if args.n_additional is not None:
         from hclm_jax.env import tasks
@@ -214,7 +217,7 @@ def _write(path: Path, result: dict) -> None:
 
 def _evaluate_hclm(args) -> int:
     from hclm_jax import runtime
-    from hclm_jax.training import checkpoints, hrl_train
+    from hclm_jax.training import checkpoints, hrl_seeds, hrl_train
 
     if args.policy != "option":
         print("error: --policy applies to BC checkpoints; an HCLM run uses its own option",
@@ -226,9 +229,11 @@ def _evaluate_hclm(args) -> int:
               "HCLM run keeps its own env and scene settings (task.* may be set)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    several = hrl_seeds.seed_run_dirs(args.checkpoint)  # a --seeds run: each seed, then the mean
+    evaluate = hrl_seeds.evaluate_seeds if several else hrl_train.evaluate_run
     try:  # the run's own task settings, then --n-additional, then --set task.*
-        out = hrl_train.evaluate_run(args.checkpoint, args.task, args.episodes, args.step,
-                                     args.split, args.n_additional, task_settings=args.settings)
+        out = evaluate(args.checkpoint, args.task, args.episodes, args.step, args.split,
+                       args.n_additional, task_settings=args.settings)
     except checkpoints.CheckpointError as e:
         _error(e)
         return 1
@@ -238,12 +243,15 @@ def _evaluate_hclm(args) -> int:
     result = {"checkpoint": str(args.checkpoint), "split": args.split, **out,
               **_settings_record(args),
               "device": runtime.device_description(), "wall_time_s": time.perf_counter() - t0}
+    spread = (f" ± {out['success_rate_std']:.3f} (mean ± std over seeds "
+              f"{', '.join(map(str, out['seeds']))})" if several else "")
     print(f"{args.task} ({args.split}, {out['episodes']} episodes, epoch {out['epoch']}, "
-          f"{out['n_additional']} grey cubes): success rate {out['success_rate']:.3f}, mean "
-          f"episode length {out['mean_episode_length']:.2f}")
-    root = checkpoints.checkpoint_root(args.checkpoint)
-    path = Path(args.out) if args.out else (
-        root.parent / f"evaluate-{args.task}-{args.split}-{args.episodes}-clutter{out['n_additional']}.json")
+          f"{out['n_additional']} grey cubes): success rate {out['success_rate']:.3f}{spread}, "
+          f"mean episode length {out['mean_episode_length']:.2f}")
+    run_dir = (Path(args.checkpoint) if several
+               else checkpoints.checkpoint_root(args.checkpoint).parent)
+    name = f"evaluate-{args.task}-{args.split}-{args.episodes}-clutter{out['n_additional']}.json"
+    path = Path(args.out) if args.out else run_dir / name
     _write(path, result)
     return 0
 

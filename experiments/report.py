@@ -174,6 +174,8 @@ def collect_runs(roots) -> list[dict]:
             d = _load_json(path)
             if not isinstance(d, dict) or "task" not in d:
                 continue
+            if d.get("part_of"):  # one seed of a several-seed HCLM run: that run's row has it
+                continue
             if "test_success_rate" in d:  # results.json of experiments.train
                 out.append({"kind": "train", "method": _train_method(d), "task": d["task"],
                             "success": d["test_success_rate"],
@@ -217,7 +219,7 @@ def _pick_place_only(d: dict, path: Path) -> dict:
 
 
 def _seeds(d: dict) -> dict:
-    """``{"n_seeds", "success_std"}`` of a several-seed BC run's results.json (``--seeds``:
+    """``{"n_seeds", "success_std"}`` of a several-seed BC or HCLM run's results.json (``--seeds``:
     ``test_success_rate`` is then the mean over seeds), else ``{}``."""
     if not d.get("per_seed") or d.get("test_success_rate_std") is None:
         return {}

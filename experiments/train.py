@@ -75,10 +75,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--rollout-batch-size", type=positive_int, default=None, help="episodes run at once")
     p.add_argument("--seed", type=non_negative_int, default=None, help="training seed")
     p.add_argument("--seeds", default=None, metavar="S,S,...",
-                   help="--method transporter or two-stream: train these seeds in one run "
-                        "(independent weights, optimizer states and batches, one vmapped update; "
-                        "each validated and tested on the same episodes); results.json reports "
-                        "each seed and the mean and std (default: the one --seed)")
+                   help="--method transporter, two-stream or an HRL method (hclm, "
+                        "romannet-demo...): train these seeds in one run (independent weights, "
+                        "optimizer states, batches and, for HRL, replays, worlds and exploration; "
+                        "one vmapped update; each validated and tested on the same episodes; HRL "
+                        "seeds in RUN_DIR/seed_S); results.json reports each seed and the mean "
+                        "and std (default: the one --seed)")
     p.add_argument("--learning-rate", type=positive_float, default=None,
                    help="Adam step size of BC (bc.learning_rate) or of DLAN (hrl.learning_rate), "
                         "SGD step size of RoManNet (algo.learning_rate); "
@@ -144,8 +146,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--method {args.method} trains on cluttered tasks (cluttered-...); got {args.task!r}")
     args.seed_list = None
     if args.seeds is not None:
-        if args.method not in ("transporter", "two-stream"):
-            p.error("--seeds applies to --method transporter or two-stream only")
+        if args.method not in ("transporter", "two-stream") + HRL_METHODS:
+            p.error("--seeds applies to --method transporter, two-stream, "
+                    + ", ".join(HRL_METHODS) + " only")
         if args.seed is not None:
             p.error("give --seed or --seeds, not both")
         try:
@@ -251,13 +254,22 @@ def _hrl_config(args, pick_place_checkpoint):
     from hclm_jax.training import hrl_train
 
     cfg = hrl_train.preset_config(args.preset, pick_place_checkpoint, args.clip_weights,
-                                  progress=not args.no_progress, seed=args.seed,
-                                  time_budget_s=_budget_s(args))
+                                  progress=not args.no_progress, time_budget_s=_budget_s(args),
+                                  **_seed_fields(args))
     cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
                              validation_episodes=args.eval_episodes,
                              learning_rate=args.learning_rate,
                              **hrl_train.ABLATIONS.get(args.ablation, {}))
     return hrl_train.with_settings(hrl_train.as_method(cfg, args.method), args.settings, args.task)
+
+
+def _seed_fields(args) -> dict:
+    """``seed`` (``--seed``, or ``--seeds`` of one seed) or ``seeds`` (``--seeds`` of several)
+    of an HRL run's config."""
+    seeds = getattr(args, "seed_list", None)
+    if seeds and len(seeds) > 1:
+        return {"seeds": seeds}
+    return {"seed": seeds[0] if seeds else args.seed}
 
 
 def _romannet_config(args):
@@ -321,7 +333,7 @@ def run_hrl(args) -> int:
         results = hrl_train.run_pipeline(
             args.task, args.preset, run_dir=run_dir, data_dir=args.data_dir,
             clip_weights=args.clip_weights, resume=args.resume, progress=progress,
-            seed=args.seed, epochs=args.epochs, test_episodes=args.test_episodes,
+            **_seed_fields(args), epochs=args.epochs, test_episodes=args.test_episodes,
             time_budget_s=_budget_s(args), bc_time_budget_s=_budget_s(args), **ablation,
             pick_place_checkpoint=args.option_checkpoint,
             validation_episodes=args.eval_episodes, learning_rate=args.learning_rate,
@@ -332,6 +344,9 @@ def run_hrl(args) -> int:
                                                   "clip_weights_used",
                                                   "pick_place_option", "device", "wall_time_s")},
                      indent=1))
+    if "per_seed" in results:
+        print(json.dumps({k: results[k] for k in ("seeds", "test_success_rate_mean",
+                                                  "test_success_rate_std")}, indent=1))
     print(f"wrote {run_dir / 'results.json'}")
     print(results["summary"])
     return 0
@@ -364,11 +379,17 @@ def stopped_message(args, argv, signal_name: str) -> str:
 
     run_dir = _run_dir(args)
     unit = "step" if args.method in BC_METHODS else "epoch"
+    seeds = getattr(args, "seed_list", None) or ()
+    # A several-seed HRL run keeps each seed's checkpoints in RUN_DIR/seed_S (hrl_seeds).
+    roots = ([run_dir / f"seed_{s}" / "checkpoints" for s in seeds]
+             if args.method in HRL_METHODS and len(seeds) > 1 else [run_dir / "checkpoints"])
     try:
-        latest = checkpoints.CheckpointManager(run_dir / "checkpoints", None).latest_step()
+        steps = [checkpoints.CheckpointManager(r, None).latest_step() for r in roots]
+        latest = None if None in steps else min(steps)
     except checkpoints.CheckpointError:
         latest = None
-    where = (f"the last complete checkpoint of {run_dir} is {unit} {latest}" if latest is not None
+    of = f"every seed of {run_dir}" if len(roots) > 1 else str(run_dir)
+    where = (f"the last complete checkpoint of {of} is {unit} {latest}" if latest is not None
              else f"{run_dir} holds no complete checkpoint yet (a resumed run starts over)")
     command = shlex.join(["python", "-m", "experiments.train", *argv]
                          + ([] if "--resume" in argv else ["--resume"]))

@@ -84,3 +84,19 @@ def test_any_step_budget_and_validation_period_are_accepted():
     args = train.parse_args(["--task", "block-insertion", "--preset", "cpu", "--steps", "600"])
     cfg = train._bc_config(args)
     assert (cfg.steps, cfg.eval_every, cfg.log_every) == (600, 500, 100)
+
+
+def test_seeds_reach_the_hclm_config_and_are_checked(capsys):
+    """``--seeds`` of an HRL method becomes ``HCLMConfig.seeds`` (issue 16 item 2); one seed is
+    the one-seed run of it; RoManNet (all RL) refuses it with the methods that take it."""
+    base = ["--task", "cluttered-place-red-in-green", "--preset", "small"]
+    args = train.parse_args(base + ["--seeds", "4,2"])
+    cfg = train._hrl_config(args, "checkpoint")
+    assert cfg.seeds == (4, 2) and cfg.run_seeds == (4, 2)
+    one = train._hrl_config(train.parse_args(base + ["--seeds", "7"]), "checkpoint")
+    assert one.seeds == () and one.seed == 7
+    for bad in (["--seeds", "1,1"], ["--seeds", "1,2", "--seed", "3"],
+                ["--seeds", "0,1", "--method", "romannet"]):
+        with pytest.raises(SystemExit):
+            train.parse_args(base + bad)
+        assert "--seed" in capsys.readouterr().err

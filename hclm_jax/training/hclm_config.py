@@ -72,6 +72,12 @@ class HCLMConfig:
         for training, validation, test and ``evaluate_run``, e.g. ``("task.clutter.layout=pile",)``;
         ``experiments.train --set task.KEY=VALUE`` puts them here. Default (): the task as
         registered. Part of the checkpoint's identity (a resume must use the same).
+      seeds: several seeds trained in one run (ours; issue 16 item 2; ``hrl_seeds``): each
+        seed's DLAN, optimizer state, replay, worlds and exploration keys are its own, stacked
+        along a leading seed axis and stepped and updated together; each seed's checkpoints,
+        metrics and results are those of the one-seed run with ``seed`` S in ``RUN_DIR/seed_S``,
+        and ``RUN_DIR/results.json`` gives the mean and standard deviation over seeds. () (the
+        default): the one seed ``seed``; else two or more distinct non-negative ints.
     """
 
     train: HRLTrainConfig = dataclasses.field(default_factory=HRLTrainConfig)
@@ -85,8 +91,14 @@ class HCLMConfig:
     preset: str = "custom"
     compare_pick_place_only: bool = False
     task_settings: tuple[str, ...] = ()
+    seeds: tuple[int, ...] = ()
 
     def __post_init__(self):
+        check.require(self, "seeds", isinstance(self.seeds, tuple) and (not self.seeds or (
+            len(self.seeds) >= 2 and len(set(self.seeds)) == len(self.seeds)
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0
+                    for x in self.seeds))),
+            "a tuple of two or more distinct non-negative ints, or () for the one seed")
         check.require(self, "task_settings", all(
             isinstance(x, str) and x.startswith("task.") and "=" in x for x in self.task_settings),
             "task.KEY=VALUE strings")
@@ -116,6 +128,11 @@ class HCLMConfig:
     def hrl(self) -> HRLConfig:
         return self.train.hrl
 
+    @property
+    def run_seeds(self) -> tuple[int, ...]:
+        """The seeds this run trains: ``seeds``, or ``(seed,)``."""
+        return self.seeds or (self.seed,)
+
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
         validation/test episodes), the option's path, the progress bars and
@@ -134,6 +151,7 @@ class HCLMConfig:
         d.pop("time_budget_s")
         d.pop("preset")
         d.pop("compare_pick_place_only")
+        d.pop("seeds")  # each seed's checkpoints are a one-seed run's (``hrl_seeds``)
         if not self.task_settings:
             d.pop("task_settings")  # runs written before the field existed resume
         return d

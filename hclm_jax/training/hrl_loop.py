@@ -106,93 +106,142 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
     eps_high = jnp.float32(exploration.high_level_epsilon(exp, training=True))
     t_epoch = time.perf_counter()
     train_state, replay_state, state = carry.train_state, carry.replay, carry.worlds
-    ep = {k: np.array(v, np.float64, copy=True) for k, v in carry.episode_sums.items()}
     episodes_started, env_steps = carry.episodes_started, carry.env_steps
+    tally = EpochTally(carry.episode_sums, b)
     if state is None:  # fresh worlds (start, or resume without them)
         state = fresh.fill(np.ones(b, bool), None, episodes_started)
         episodes_started += b
-        ep = {k: np.zeros(b) for k in EPISODE_SUMS}
-    finished = {k: [] for k in ("success", "length", "reward", "push", "pick")}
-    sums = {k: 0.0 for k in _UPDATE_METRICS}
-    n_upd = n_failed = n_clipped = n_random = n_fallback = n_push = steps_epoch = 0
+        tally.ep = {k: np.zeros(b) for k in EPISODE_SUMS}
     eps_push, beta = None, None
-    while len(finished["success"]) < hc.episodes_per_epoch:
+    while tally.episodes < hc.episodes_per_epoch:
         interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
-        frac = len(finished["success"]) / hc.episodes_per_epoch
-        eps_push = exploration.push_epsilon(jnp.float32(epoch + frac), exp, training=True)
-        beta = hc.replay.beta_start + (hc.replay.beta_end - hc.replay.beta_start) * min(
-            (epoch + frac) / hc.epochs, 1.0)
+        eps_push, beta = schedules(config, epoch, tally.episodes)
         action, rec = rt.policy(train_state.variables, jax.random.fold_in(k_act, env_steps),
-                                state, eps_high, eps_push)
+                                state, eps_high, jnp.float32(eps_push))
         new, info = rt.step(state, action)
-        failed = info["physics_failed"]
-        terminal = new.success | info["task_failed"] | failed
-        rgb_t, height_t = rt.view(new.obs.rgb, new.obs.height)
-        items = {"rgb_tm1": rec["rgb"], "height_tm1": rec["height"], "rgb_t": rgb_t,
-                 "height_t": height_t, "a_high": rec["a_high"], "push_k": rec["push_k"],
-                 "push_u": rec["push_u"], "push_v": rec["push_v"],
-                 "is_random_push": rec["is_random_push"],
-                 "r_t": jnp.where(failed, 0.0, new.reward).astype(jnp.float32),
-                 "done_t": terminal}
+        items, failed = transition_items(rt.view, rec, new, info)
         train_state, replay_state, s, n = rt.store_and_update(
             train_state, replay_state, jax.random.fold_in(k_upd, env_steps), items, failed,
             jnp.int32(epoch), jnp.float32(beta))
-        n = int(n)
-        if steps_epoch == 0 and on_first_step is not None:
+        if tally.steps == 0 and on_first_step is not None:
             on_first_step()
-        if n:
-            for k, v in jax.device_get(s).items():
-                sums[k] += float(v)
-        n_upd += n
+        tally.add_updates(int(n), s)
         env_steps += 1
-        steps_epoch += 1
-        # host bookkeeping
-        prim = np.asarray(action.primitive)
-        failed_np = np.asarray(failed)
-        done = np.asarray(new.done)
-        ep["reward"] += np.nan_to_num(np.asarray(new.reward)) * ~failed_np
-        ep["push"] += prim == PUSH
-        ep["pick"] += prim == PICK_PLACE
-        n_failed += int(failed_np.sum())
-        n_clipped += int(np.asarray(info["action_clipped"]).sum())
-        n_push += int((prim == PUSH).sum())
-        n_random += int((np.asarray(rec["is_random_push"]) & (prim == PUSH)).sum())
-        n_fallback += int(np.asarray(rec["fallback"]).sum())
+        done = tally.step(jax.device_get({"primitive": action.primitive, "failed": failed,
+                                          "done": new.done, "reward": new.reward,
+                                          "success": new.success, "steps": new.steps,
+                                          "clipped": info["action_clipped"],
+                                          "is_random": rec["is_random_push"],
+                                          "fallback": rec["fallback"]}))
         if done.any():
-            succ, length = np.asarray(new.success), np.asarray(new.steps)
-            for i in np.nonzero(done)[0]:
-                finished["success"].append(bool(succ[i]) and not failed_np[i])
-                finished["length"].append(int(length[i]))
-                for k in EPISODE_SUMS:
-                    finished[k].append(float(ep[k][i]))
-                    ep[k][i] = 0.0
             bar.update(int(done.sum()))
             # Worlds that are done take the next unused seeds, in world order.
             state = fresh.fill(done, new, episodes_started)
             episodes_started += int(done.sum())
         else:
             state = new
-    train_wall = time.perf_counter() - t_epoch
-    record = {"train/episodes": len(finished["success"]),
-              "train/success_rate": float(np.mean(finished["success"])),
-              "train/mean_episode_length": float(np.mean(finished["length"])),
-              "train/mean_reward": float(np.sum(finished["reward"])
-                                         / max(np.sum(finished["length"]), 1)),
-              "train/push_count": float(np.mean(finished["push"])),
-              "train/pick_place_count": float(np.mean(finished["pick"])),
-              "train/random_push_fraction": n_random / max(n_push, 1),
-              "train/fallback_pushes": n_fallback, "train/physics_failures": n_failed,
-              "train/actions_clipped": n_clipped, "train/env_steps": steps_epoch * b,
-              "train/env_steps_per_s": steps_epoch * b / max(train_wall, 1e-9),
-              "train/updates": n_upd, "train/updates_total": carry.updates + n_upd,
-              "train/replay_size": int(replay_state.size),
-              "train/epsilon_push": float(eps_push), "train/beta": beta,
-              "train/wall_s": train_wall}
-    record.update({k: (v / n_upd if n_upd else None) for k, v in sums.items()})
-    out = LoopCarry(train_state=train_state, replay=replay_state, worlds=state, episode_sums=ep,
-                    episodes_started=episodes_started, env_steps=env_steps,
-                    updates=carry.updates + n_upd)
+    record = tally.record(time.perf_counter() - t_epoch, carry.updates,
+                          int(replay_state.size), eps_push, beta)
+    out = LoopCarry(train_state=train_state, replay=replay_state, worlds=state,
+                    episode_sums=tally.ep, episodes_started=episodes_started, env_steps=env_steps,
+                    updates=carry.updates + tally.n_upd)
     return out, record
+
+
+def schedules(config: HCLMConfig, epoch: int, episodes_done: int) -> tuple:
+    """(push epsilon, PER beta) of a training step in epoch ``epoch`` (0-based) after
+    ``episodes_done`` of its episodes: both follow the fractional epoch n + done / per epoch."""
+    hc = config.hrl
+    t = epoch + episodes_done / hc.episodes_per_epoch
+    eps_push = float(exploration.push_epsilon(jnp.float32(t), hc.exploration, training=True))
+    beta = hc.replay.beta_start + (hc.replay.beta_end - hc.replay.beta_start) * min(
+        t / hc.epochs, 1.0)
+    return eps_push, beta
+
+
+def transition_items(view, rec: dict, new: EnvState, info: dict) -> tuple[dict, jax.Array]:
+    """(replay items of one batched step, physics-failed mask) from the policy's record, the
+    stepped worlds and the step's info (leading axes [B] or [S, B])."""
+    failed = info["physics_failed"]
+    terminal = new.success | info["task_failed"] | failed
+    rgb_t, height_t = view(new.obs.rgb, new.obs.height)
+    items = {"rgb_tm1": rec["rgb"], "height_tm1": rec["height"], "rgb_t": rgb_t,
+             "height_t": height_t, "a_high": rec["a_high"], "push_k": rec["push_k"],
+             "push_u": rec["push_u"], "push_v": rec["push_v"],
+             "is_random_push": rec["is_random_push"],
+             "r_t": jnp.where(failed, 0.0, new.reward).astype(jnp.float32),
+             "done_t": terminal}
+    return items, failed
+
+
+class EpochTally:
+    """One seed's host bookkeeping over a training epoch: the running episodes' sums, the ended
+    episodes and the epoch's counters, and the epoch's ``train/...`` record."""
+
+    def __init__(self, episode_sums: dict, num_envs: int):
+        self.b = num_envs
+        self.ep = {k: np.array(v, np.float64, copy=True) for k, v in episode_sums.items()}
+        self.finished = {k: [] for k in ("success", "length", "reward", "push", "pick")}
+        self.sums = {k: 0.0 for k in _UPDATE_METRICS}
+        self.n_upd = self.n_failed = self.n_clipped = self.n_random = 0
+        self.n_fallback = self.n_push = self.steps = 0
+
+    @property
+    def episodes(self) -> int:
+        return len(self.finished["success"])
+
+    def add_updates(self, n: int, sums: dict) -> None:
+        """Count ``n`` updates whose metric sums are ``sums`` (device scalars)."""
+        if n:
+            for k, v in jax.device_get(sums).items():
+                self.sums[k] += float(v)
+        self.n_upd += n
+
+    def step(self, h: dict) -> np.ndarray:
+        """Book one batched step from host arrays [B] (``primitive``, ``failed``, ``done``,
+        ``reward``, ``success``, ``steps``, ``clipped``, ``is_random``, ``fallback``); returns
+        the done mask [B]. Ended episodes are recorded and their worlds' sums zeroed."""
+        prim, failed, done = (np.asarray(h[k]) for k in ("primitive", "failed", "done"))
+        self.steps += 1
+        self.ep["reward"] += np.nan_to_num(np.asarray(h["reward"])) * ~failed
+        self.ep["push"] += prim == PUSH
+        self.ep["pick"] += prim == PICK_PLACE
+        self.n_failed += int(failed.sum())
+        self.n_clipped += int(np.asarray(h["clipped"]).sum())
+        self.n_push += int((prim == PUSH).sum())
+        self.n_random += int((np.asarray(h["is_random"]) & (prim == PUSH)).sum())
+        self.n_fallback += int(np.asarray(h["fallback"]).sum())
+        succ, length = np.asarray(h["success"]), np.asarray(h["steps"])
+        for i in np.nonzero(done)[0]:
+            self.finished["success"].append(bool(succ[i]) and not failed[i])
+            self.finished["length"].append(int(length[i]))
+            for k in EPISODE_SUMS:
+                self.finished[k].append(float(self.ep[k][i]))
+                self.ep[k][i] = 0.0
+        return done
+
+    def record(self, wall_s: float, updates_before: int, replay_size: int, eps_push,
+               beta) -> dict:
+        """The epoch's ``train/...`` metrics (no ``epoch`` key)."""
+        f = self.finished
+        record = {"train/episodes": self.episodes,
+                  "train/success_rate": float(np.mean(f["success"])),
+                  "train/mean_episode_length": float(np.mean(f["length"])),
+                  "train/mean_reward": float(np.sum(f["reward"]) / max(np.sum(f["length"]), 1)),
+                  "train/push_count": float(np.mean(f["push"])),
+                  "train/pick_place_count": float(np.mean(f["pick"])),
+                  "train/random_push_fraction": self.n_random / max(self.n_push, 1),
+                  "train/fallback_pushes": self.n_fallback,
+                  "train/physics_failures": self.n_failed,
+                  "train/actions_clipped": self.n_clipped,
+                  "train/env_steps": self.steps * self.b,
+                  "train/env_steps_per_s": self.steps * self.b / max(wall_s, 1e-9),
+                  "train/updates": self.n_upd, "train/updates_total": updates_before + self.n_upd,
+                  "train/replay_size": replay_size,
+                  "train/epsilon_push": None if eps_push is None else float(eps_push),
+                  "train/beta": beta, "train/wall_s": wall_s}
+        record.update({k: (v / self.n_upd if self.n_upd else None) for k, v in self.sums.items()})
+        return record
 
 
 def status_line(epoch: int, epochs: int, record: dict, n_validation: int) -> str:

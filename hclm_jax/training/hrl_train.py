@@ -40,6 +40,7 @@ heightmap pixel (r s + s // 2, c s + s // 2). ``default`` uses stride 1 (the pap
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -115,6 +116,91 @@ def _resume_target(rt, num_envs: int) -> dict:
                              for k in hrl_loop.EPISODE_SUMS}}
 
 
+def _task_object(task_name: str | Task, config: HCLMConfig) -> tuple[Task | None, str]:
+    """(the Task to build the runtime with, or None for the registered task by name; the task's
+    name). A name with ``config.task_settings`` is built with them; a Task object with task
+    settings is refused."""
+    task_obj = task_name if isinstance(task_name, Task) else None
+    task_name = task_obj.name if task_obj is not None else task_name
+    if task_obj is not None and config.task_settings:
+        raise ValueError(f"task_settings {list(config.task_settings)} apply to a task given by "
+                         "name; a Task object comes configured already (build it with the "
+                         "settings, or pass the name)")
+    if task_obj is None and config.task_settings:
+        from hclm_jax.env import tasks
+
+        task_obj = tasks.make(task_name, task_config(task_name, config))
+    return task_obj, task_name
+
+
+def _start(mgr, rt, config: HCLMConfig, latest, init_variables, exact_resume: bool):
+    """(carry, run key, epoch, resumed-from epoch or None) of a run: restored from ``mgr``'s
+    latest checkpoint (with its replay and worlds where it holds them), else fresh (DLAN
+    initialised from ``PRNGKey(config.seed)``, an empty replay, no worlds yet)."""
+    hc, b = config.hrl, config.num_envs
+    resumed_from = None
+    replay_state = state = None  # the replay and the worlds in training (None: fresh ones)
+    ep = {}  # per-world sums of the running episodes (``hrl_loop.EPISODE_SUMS``)
+    if latest is not None:
+        tree, _ = mgr.restore(abstract_checkpoint(config), "latest")
+        (train_state, epoch, run_key, episodes_started, env_steps,
+         updates) = checkpoints.unpack_run_tree(tree)
+        resumed_from = epoch
+        if epoch < hc.epochs and mgr.has_resume("latest"):
+            carried = mgr.restore_resume(_resume_target(rt, b), "latest")
+            replay_state = jax.tree_util.tree_map(jnp.asarray, carried["replay"])
+            state = jax.tree_util.tree_map(jnp.asarray, carried["worlds"])
+            ep = {k: np.asarray(v) for k, v in carried["episode_sums"].items()}
+            metrics_lib.status(f"HCLM: resuming after epoch {epoch} with its replay "
+                               f"({int(replay_state.size)} transitions) and its {b} worlds")
+        elif epoch < hc.epochs:
+            metrics_lib.status(f"HCLM: epoch {epoch}'s checkpoint holds no replay (larger than "
+                               f"{EXACT_RESUME_MAX_BYTES / 2**30:.0f} GiB, or an older run): "
+                               "continuing with an empty replay and fresh worlds")
+    else:
+        run_key = jax.random.PRNGKey(config.seed)
+        train_state = hrl.init_train_state(jax.random.fold_in(run_key, 0), config.train,
+                                           _example_obs(config), variables=init_variables)
+        epoch = episodes_started = env_steps = updates = 0
+    if replay_state is None:
+        replay_state = rt.buffer.init()
+    carry = hrl_loop.LoopCarry(train_state, replay_state, state, ep, episodes_started,
+                               env_steps, updates)
+    return carry, run_key, epoch, resumed_from
+
+
+def _validate_and_save(rt, config: HCLMConfig, mgr, writer, run_dir: Path,
+                       carry: hrl_loop.LoopCarry, epoch: int, train_record: dict, run_key,
+                       val_seeds, exact_resume: bool, title: str) -> dict:
+    """After training epoch ``epoch`` (1-based): greedy validation on ``val_seeds``, the epoch's
+    record to ``metrics.jsonl``, its checkpoint (with the resume item when ``exact_resume``) and
+    the learning curve. Returns the validation's ``evaluate`` dict."""
+    hc = config.hrl
+    record = {"epoch": epoch, **train_record}
+    log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch,
+             record["train/wall_s"], record["train/env_steps"], record["train/updates"])
+    metrics_lib.status(hrl_loop.status_line(epoch, hc.epochs, record, len(val_seeds)))
+    ev = evaluate(rt, carry.train_state.variables, val_seeds, jax.random.fold_in(run_key, 3))
+    log.info("epoch %d validated: success %.2f in %.1f s", epoch, ev["success_rate"],
+             ev["wall_s"])
+    metrics_lib.status(
+        f"HCLM epoch {epoch}: validation success {ev['success_rate']:.2f}, length "
+        f"{ev['mean_episode_length']:.2f}, pushes {ev['push_count']:.2f}, pick&places "
+        f"{ev['pick_place_count']:.2f} ({ev['wall_s']:.0f} s)")
+    record.update(_eval_metrics("eval", ev))
+    # The record before the checkpoint: a run killed between the two redoes this epoch
+    # when resumed, and ``metrics_lib.rewind`` drops the record first.
+    writer.write(epoch, record)
+    resume_item = {"worlds": carry.worlds, "replay": carry.replay,
+                   "episode_sums": carry.episode_sums}
+    mgr.save(epoch, _ckpt_tree(carry.train_state, epoch, run_key, carry.episodes_started,
+                               carry.env_steps, carry.updates),
+             {k: v for k, v in record.items() if k.startswith("eval/")},
+             resume=resume_item if exact_resume else None)
+    curves.write_learning_curve(run_dir, title)
+    return ev
+
+
 def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLike,
              pick_place_policy: PickPlacePolicy | str | None = None, resume: bool = False, *,
              init_variables: dict | None = None,
@@ -142,19 +228,16 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     Returns:
       The results dict written to ``results.json``.
     """
-    from hclm_jax import runtime as runtime_lib
+    if config.seeds:
+        from hclm_jax.training import hrl_seeds
 
+        if epoch_callback is not None:
+            raise ValueError("epoch_callback applies to one-seed runs (HCLMConfig.seeds is set)")
+        return hrl_seeds.run_hclm_seeds(task_name, config, run_dir, pick_place_policy, resume,
+                                        init_variables=init_variables,
+                                        validation_seeds=validation_seeds, test_seeds=test_seeds)
     t_start = time.perf_counter()
-    task_obj = task_name if isinstance(task_name, Task) else None
-    task_name = task_obj.name if task_obj is not None else task_name
-    if task_obj is not None and config.task_settings:
-        raise ValueError(f"task_settings {list(config.task_settings)} apply to a task given by "
-                         "name; a Task object comes configured already (build it with the "
-                         "settings, or pass the name)")
-    if task_obj is None and config.task_settings:
-        from hclm_jax.env import tasks
-
-        task_obj = tasks.make(task_name, task_config(task_name, config))
+    task_obj, task_name = _task_object(task_name, config)
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     policy_obj, option_name = _resolve_pick_place(task_name, config, pick_place_policy)
@@ -170,30 +253,8 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     b = config.num_envs
     replay_bytes = _tree_bytes(jax.eval_shape(rt.buffer.init))
     exact_resume = replay_bytes <= EXACT_RESUME_MAX_BYTES
-    resumed_from = None
-    replay_state = state = None  # the replay and the worlds in training (None: fresh ones)
-    ep = {}  # per-world sums of the running episodes (``hrl_loop.EPISODE_SUMS``)
-    if latest is not None:
-        tree, _ = mgr.restore(abstract_checkpoint(config), "latest")
-        (train_state, epoch, run_key, episodes_started, env_steps,
-         updates) = checkpoints.unpack_run_tree(tree)
-        resumed_from = epoch
-        if epoch < hc.epochs and mgr.has_resume("latest"):
-            carried = mgr.restore_resume(_resume_target(rt, b), "latest")
-            replay_state = jax.tree_util.tree_map(jnp.asarray, carried["replay"])
-            state = jax.tree_util.tree_map(jnp.asarray, carried["worlds"])
-            ep = {k: np.asarray(v) for k, v in carried["episode_sums"].items()}
-            metrics_lib.status(f"HCLM: resuming after epoch {epoch} with its replay "
-                               f"({int(replay_state.size)} transitions) and its {b} worlds")
-        elif epoch < hc.epochs:
-            metrics_lib.status(f"HCLM: epoch {epoch}'s checkpoint holds no replay (larger than "
-                               f"{EXACT_RESUME_MAX_BYTES / 2**30:.0f} GiB, or an older run): "
-                               "continuing with an empty replay and fresh worlds")
-    else:
-        run_key = jax.random.PRNGKey(config.seed)
-        train_state = hrl.init_train_state(jax.random.fold_in(run_key, 0), config.train,
-                                           _example_obs(config), variables=init_variables)
-        epoch = episodes_started = env_steps = updates = 0
+    carry, run_key, epoch, resumed_from = _start(mgr, rt, config, latest, init_variables,
+                                                  exact_resume)
     val_seeds = (seeds_lib.validation_seeds(hc.validation_episodes) if validation_seeds is None
                  else np.asarray(validation_seeds, np.int64))
     tst_seeds = (seeds_lib.test_seeds(hc.test_episodes) if test_seeds is None
@@ -201,11 +262,11 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     metrics_lib.rewind(run_dir, epoch)  # records a killed run wrote after its checkpoint
     writer = metrics_lib.MetricsWriter(run_dir, metrics_lib.last_wall_time(run_dir))
     k_act, k_upd = jax.random.fold_in(run_key, 1), jax.random.fold_in(run_key, 2)
-    if replay_state is None:
-        replay_state = rt.buffer.init()
     # Worlds split over the local devices, the rest one copy per device (hclm_jax.sharding).
-    train_state, replay_state = sharding.replicate((train_state, replay_state))
-    state = None if state is None else sharding.shard_worlds(state)
+    train_state, replay_state = sharding.replicate((carry.train_state, carry.replay))
+    carry = dataclasses.replace(carry, train_state=train_state, replay=replay_state,
+                                worlds=None if carry.worlds is None
+                                else sharding.shard_worlds(carry.worlds))
     bar = metrics_lib.progress_bar(hc.epochs * hc.episodes_per_epoch,
                                    epoch * hc.episodes_per_epoch, "HCLM episodes", config.progress)
     stopped_by_time_budget = False
@@ -213,8 +274,6 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
     metrics_lib.status(f"HCLM on {task_name}: epochs {epoch + 1}..{hc.epochs} of "
                        f"{hc.episodes_per_epoch} episodes, {b} worlds, option: {option_name}; "
                        "compiling the env step, DLAN's policy and update")
-    carry = hrl_loop.LoopCarry(train_state, replay_state, state, ep, episodes_started,
-                               env_steps, updates)
     first_epoch = epoch
 
     def first_step():
@@ -229,37 +288,34 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         carry, train_record = hrl_loop.train_epoch(
             rt, config, carry, epoch, k_act, k_upd, fresh, bar,
             on_first_step=first_step if epoch == first_epoch else None)
-        train_state = carry.train_state
-        record = {"epoch": epoch + 1, **train_record}
         epoch += 1
-        log.info("epoch %d trained in %.1f s (%d env steps, %d updates)", epoch,
-                 record["train/wall_s"], record["train/env_steps"], record["train/updates"])
-        metrics_lib.status(hrl_loop.status_line(epoch, hc.epochs, record, len(val_seeds)))
-        ev = evaluate(rt, train_state.variables, val_seeds, jax.random.fold_in(run_key, 3))
-        log.info("epoch %d validated: success %.2f in %.1f s", epoch, ev["success_rate"],
-                 ev["wall_s"])
-        metrics_lib.status(
-            f"HCLM epoch {epoch}: validation success {ev['success_rate']:.2f}, length "
-            f"{ev['mean_episode_length']:.2f}, pushes {ev['push_count']:.2f}, pick&places "
-            f"{ev['pick_place_count']:.2f} ({ev['wall_s']:.0f} s)")
-        record.update(_eval_metrics("eval", ev))
-        # The record before the checkpoint: a run killed between the two redoes this epoch
-        # when resumed, and ``metrics_lib.rewind`` drops the record first.
-        writer.write(epoch, record)
-        resume_item = {"worlds": carry.worlds, "replay": carry.replay,
-                       "episode_sums": carry.episode_sums}
-        mgr.save(epoch, _ckpt_tree(train_state, epoch, run_key, carry.episodes_started,
-                                   carry.env_steps, carry.updates),
-                 {k: v for k, v in record.items() if k.startswith("eval/")},
-                 resume=resume_item if exact_resume else None)
-        curves.write_learning_curve(run_dir, f"{method_name(config, option_name)} on {task_name} "
-                                             f"({config.preset} preset)")
+        ev = _validate_and_save(rt, config, mgr, writer, run_dir, carry, epoch, train_record,
+                                run_key, val_seeds, exact_resume,
+                                f"{method_name(config, option_name)} on {task_name} "
+                                f"({config.preset} preset)")
         bar.set_postfix(val_success=f"{ev['success_rate']:.2f}")
         if config.time_budget_s > 0 and time.perf_counter() - t_start > config.time_budget_s:
             stopped_by_time_budget = epoch < hc.epochs
             break
     bar.close()
-    # -- test the best checkpoint
+    results = _test_best(rt, config, mgr, writer, run_key, carry, epoch, task_name, option_name,
+                         val_seeds, tst_seeds, resumed_from, stopped_by_time_budget)
+    pp_only = None
+    if config.compare_pick_place_only and len(tst_seeds):
+        pp_only = pick_place_only(rt, tst_seeds)
+        results.update(pp_only_fields(pp_only))
+        writer.write(epoch, metrics_lib.flatten("test_pick_place_only", {
+            k: pp_only[k] for k in ("success_rate", "mean_episode_length")}))
+    return _write_results(results, config, run_dir, results_path, writer, t_start, pp_only)
+
+
+def _test_best(rt, config: HCLMConfig, mgr, writer, run_key, carry: hrl_loop.LoopCarry,
+               epoch: int, task_name: str, option_name: str, val_seeds, tst_seeds, resumed_from,
+               stopped_by_time_budget: bool) -> dict:
+    """Test ``mgr``'s best checkpoint on ``tst_seeds`` (its metrics to ``writer``) and return the
+    run's results dict (no Pick&Place-only, summary or timing yet: ``_write_results``)."""
+    from hclm_jax import runtime as runtime_lib
+
     best = mgr.best_step()
     tree, meta = mgr.restore(abstract_checkpoint(config), "best")
     best_vars = jax.tree_util.tree_map(jnp.asarray, tree["train_state"]).variables
@@ -271,7 +327,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                        f"({test['wall_s']:.0f} s)")
     writer.write(epoch, _eval_metrics("test", test))
     ts_cfg = config.train.dlan.two_stream
-    results = {
+    return {
         "task": task_name, "method": method_name(config, option_name),
         "task_settings": list(config.task_settings),
         "preset": config.preset, "scale": presets.scale_of(config.preset),
@@ -289,7 +345,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         "best_epoch": int(best), "best_validation_success_rate":
             meta.get("metrics", {}).get(BEST_METRIC),
         "epochs": int(epoch), "stopped_by_time_budget": stopped_by_time_budget,
-        "env_steps": int(carry.env_steps) * b, "updates": int(carry.updates),
+        "env_steps": int(carry.env_steps) * config.num_envs, "updates": int(carry.updates),
         "resumed_from_epoch": resumed_from,
         "clip_weights_used": bool(ts_cfg.use_clip),
         "clip_weights": ts_cfg.clip_weights if ts_cfg.use_clip else None,
@@ -298,30 +354,44 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
         "device": runtime_lib.device_description(),
         "config": checkpoints.to_jsonable(config),
     }
-    pp_only = None
-    if config.compare_pick_place_only and len(tst_seeds):
-        from hclm_jax.training import rollout
 
-        metrics_lib.status(f"running the pick&place option alone (Pick&Place-only) on the same "
-                           f"{len(tst_seeds)} test episodes")
-        out = rollout.run_episodes(rt.env, rt.pick_place_policy, tst_seeds, b)
-        pp_only = {"success_rate": float(np.mean(out.success)),
-                   "mean_episode_length": float(np.mean(out.length))}
-        results.update({"pick_place_only_success_rate": pp_only["success_rate"],
-                        "pick_place_only_mean_episode_length": pp_only["mean_episode_length"],
-                        "pick_place_only_success": [bool(x) for x in out.success]})
-        writer.write(epoch, metrics_lib.flatten("test_pick_place_only", pp_only))
-    n = test["episodes"]
+
+def pick_place_only(rt, tst_seeds) -> dict:
+    """The frozen option alone (Pick&Place-only, paper Table II) on ``tst_seeds``:
+    {"success_rate", "mean_episode_length", "success" (per episode)}."""
+    from hclm_jax.training import rollout
+
+    metrics_lib.status(f"running the pick&place option alone (Pick&Place-only) on the same "
+                       f"{len(tst_seeds)} test episodes")
+    out = rollout.run_episodes(rt.env, rt.pick_place_policy, tst_seeds, rt.config.num_envs)
+    return {"success_rate": float(np.mean(out.success)),
+            "mean_episode_length": float(np.mean(out.length)),
+            "success": [bool(x) for x in out.success]}
+
+
+def pp_only_fields(pp_only: dict) -> dict:
+    """``results.json``'s ``pick_place_only_*`` fields of ``pick_place_only``'s dict."""
+    return {"pick_place_only_success_rate": pp_only["success_rate"],
+            "pick_place_only_mean_episode_length": pp_only["mean_episode_length"],
+            "pick_place_only_success": pp_only["success"]}
+
+
+def _write_results(results: dict, config: HCLMConfig, run_dir: Path, results_path: Path,
+                   writer, t_start: float, pp_only: dict | None) -> dict:
+    """Add the summary sentence, the no-CLIP note and the timing to ``results``, write it to
+    ``results_path`` and redraw the learning curve. Returns ``results``."""
+    n, option_name, task_name = (results["test_episodes"], results["pick_place_option"],
+                                 results["task"])
     results["summary"] = (
         f"{results['method']} ({config.preset} preset, option: {option_name}) "
         + ("was not tested" if not n else  # --test-episodes 0: the rates are NaN
-           f"solved {round(test['success_rate'] * n)} of {n} {task_name} test episodes (mean "
-           f"length {test['mean_episode_length']:.2f}, {test['push_count']:.2f} pushes per "
-           "episode)")
+           f"solved {round(results['test_success_rate'] * n)} of {n} {task_name} test episodes "
+           f"(mean length {results['test_mean_episode_length']:.2f}, "
+           f"{results['test_push_count']:.2f} pushes per episode)")
         + ("" if pp_only is None else
            f"; the option alone (Pick&Place-only) solved {round(pp_only['success_rate'] * n)} "
            f"of the same {n} (mean length {pp_only['mean_episode_length']:.2f})") + ".")
-    if not ts_cfg.use_clip:
+    if not config.train.dlan.two_stream.use_clip:
         results["note"] = ("no CLIP weights: DLAN's RGB stream is the lighter encoder trained from "
                            "scratch (TwoStreamConfig.use_clip=False), not CLIP RN50")
     results.update(metrics_lib.timing_fields(time.perf_counter() - t_start, writer.wall_time()))
@@ -362,7 +432,7 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
       settings: dotted ``KEY=VALUE`` overrides of the HCLM config (``hclm_jax.overrides``,
         ``experiments.train --set``), applied last; ``task.*`` ones go to
         ``HCLMConfig.task_settings`` (``with_settings``).
-      overrides: ``num_envs``, ``seed``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
+      overrides: ``num_envs``, ``seed``, ``seeds``, ``time_budget_s`` (HCLMConfig) and ``epochs``, ``episodes_per_epoch``,
         ``validation_episodes``, ``test_episodes``, ``use_tsus``, ``use_seq``, ``high_level``,
         ``learning_rate`` (HRLConfig; the last three select the ablations of ``ABLATIONS``); None values are
         ignored.
@@ -388,7 +458,8 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
             run_bc(bc_cfg, bc_dir, dataset, resume=(bc_dir / "checkpoints").exists(),
                    progress=progress)
         pick_place_checkpoint = str(bc_dir)
-    top = {k: overrides.pop(k) for k in ("num_envs", "seed", "time_budget_s") if k in overrides}
+    top = {k: overrides.pop(k) for k in ("num_envs", "seed", "seeds", "time_budget_s")
+           if k in overrides}
     hrl_kw = {k: overrides.pop(k) for k in ("epochs", "episodes_per_epoch", "validation_episodes",
                                             "test_episodes", "use_tsus", "use_seq",
                                             "high_level", "learning_rate")
