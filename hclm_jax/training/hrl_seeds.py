@@ -28,6 +28,12 @@ are other XLA programs than the one-seed ones (docs/design-notes.md "Determinism
 ``resume=True`` restores each seed's latest checkpoint. A run killed while saving may leave one
 seed an epoch ahead: the seeds behind train that epoch alone (the others masked) first.
 The seed axis is not split over devices: a several-seed run keeps its arrays on the default device.
+
+Cost (docs/results.md, session 21): on XLA:CPU two vmapped seeds took about 3x the time per
+seed of a one-seed run (the vmapped update 1.9x, the env step of 2 worlds 1.8x, and acting 3.7x:
+under ``vmap`` the ``lax.cond`` of ``hrl.map_needed`` becomes a select, so every world runs the
+push maps and the option whether it uses them or not). The seed axis is for accelerators, where
+one seed leaves the device idle; that is not measured yet.
 """
 from __future__ import annotations
 
@@ -327,6 +333,10 @@ def run_hclm_seeds(task_name, config: HCLMConfig, run_dir, pick_place_policy=Non
     metrics_lib.status(f"HCLM on {task_name}, seeds {', '.join(map(str, seeds))}: epochs "
                        f"{min(epochs) + 1}..{hc.epochs} of {hc.episodes_per_epoch} episodes, "
                        f"{b} worlds per seed, option: {option_name}; compiling")
+    if jax.default_backend() == "cpu":
+        metrics_lib.status(f"note: on XLA:CPU the {n} vmapped seeds run slower per seed than "
+                           "one-seed runs (2 seeds: about 3x, docs/results.md session 21); on a "
+                           "CPU, one-seed runs one after another finish sooner")
     title = f"{method_name(config, option_name)} on {task_name} ({config.preset} preset)"
     stopped = False
 
