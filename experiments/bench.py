@@ -416,6 +416,10 @@ def main(argv=None):
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed (default 0.077, what "
                         "the default HCLM update reached on one H200)")
+    p.add_argument("--act-chunks", default="preset,0",
+                   help="--what train: the HRLConfig.act_chunk values whose HCLM acting is "
+                        "timed (preset: the preset's own; 0: every network on every world, "
+                        "which ran out of memory at the default preset on an H100 and an H200)")
     p.add_argument("--profile", default=None, metavar="DIR",
                    help="--what train with --iters > 0: write a Perfetto trace of two more "
                         "updates of each row under DIR (one subdirectory per row)")
@@ -447,6 +451,7 @@ def main(argv=None):
             modes = bt.parse_list(args.online_rotations, ("touched", "all"), "--online-rotations")
             maps = [None if m == "preset" else m for m in bt.parse_list(
                 args.push_maps, ("preset", "push-transitions", "batch"), "--push-maps")]
+            chunks = bt.parse_chunks(args.act_chunks)
         except ValueError as e:
             p.error(str(e))
         share = bt.H100_SHARE if args.h100_share is None else args.h100_share
@@ -461,7 +466,7 @@ def main(argv=None):
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
-               profile=args.profile)
+               profile=args.profile, act_chunks=chunks)
         return
     if args.what == "devices":
         import jax

@@ -10,7 +10,8 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
   push transitions (``bench_hclm``);
 - with ``--iters N > 0``: the measured updates/s of N updates on real (random) inputs after one
   untimed call, on whatever device JAX uses; for HCLM also the acting's measured
-  world-decisions/s with ``act_chunk`` 0 and the preset's (``acting_rate``);
+  world-decisions/s at each ``--act-chunks`` value of ``act_chunk`` (default the preset's and
+  0; ``acting_rate``);
 - a projection of the preset's full protocol on one H100 (``projection``), three parts with
   no overlap assumed:
 
@@ -269,7 +270,8 @@ def chunked_acting_gflops(row: dict, worlds: int, chunk: int,
 
 def acting_rate(config, option_config, iters: int, chunks=None) -> dict:
     """Measured world-decisions/s of HCLM's ``policy_step`` on ``config.num_envs`` worlds, once
-    per ``HRLConfig.act_chunk`` in ``chunks`` (default: 0 and the config's own), on whatever
+    per ``HRLConfig.act_chunk`` in ``chunks`` (default: 0 and the config's own; None in it: the
+    config's own), on whatever
     device JAX uses: random observations (a block in each heightmap), random-init DLAN and
     two-stream option (``option_config``, no CLIP weights), epsilon_high 1 and epsilon_push 0
     (training's random high level, greedy pushes: about half the worlds run each network).
@@ -293,8 +295,9 @@ def acting_rate(config, option_config, iters: int, chunks=None) -> dict:
     one, zero = jnp.float32(1.0), jnp.float32(0.0)
     rates, compiles, errors = {}, {}, {}
     # the preset's own chunk first: it is the one the projection reads
-    for chunk in sorted({0, config.hrl.act_chunk} if chunks is None else set(chunks),
-                        key=lambda c: (c != config.hrl.act_chunk, c)):
+    own = config.hrl.act_chunk
+    for chunk in sorted({0, own} if chunks is None else {own if c is None else c for c in chunks},
+                        key=lambda c: (c != own, c)):
         cfg = hrl_train.static_train_config(hrl_train.with_hrl(config, act_chunk=chunk))
         step = jax.jit(functools.partial(hrl_train.policy_step, cfg, config.obs_stride,
                                          agent.policy, None))
@@ -392,7 +395,7 @@ def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
 
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
                push_maps: str | None = None, push_share: float = PUSH_SHARE,
-               profile=None) -> dict:
+               profile=None, act_chunks=None) -> dict:
     """One HCLM row. With ``push_maps="push-transitions"`` the update runs its transitions in
     turn (``jax.lax.map``, a ``lax.cond`` each), whose FLOPs XLA's analysis of the compiled
     program does not weigh by how often each branch runs; the row's ``gflop`` is then the
@@ -435,7 +438,7 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     option = bc_train.preset_config(preset, method="two-stream").network  # HCLM's option
     row.update(acting_gflops(tc, option))
     if iters > 0:
-        row.update(acting_rate(config, option, iters))
+        row.update(acting_rate(config, option, iters, act_chunks))
     n, w = EPISODE_LENGTH, config.num_envs
     act = chunked_acting_gflops(row, w, hc.act_chunk)
     # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
@@ -454,7 +457,7 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
 def run(presets, algorithms, online_rotations, iters: int, out, *, share: float = H100_SHARE,
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float | None = None,
         push_maps=(None,), push_share: float = PUSH_SHARE,
-        record=None, profile=None) -> list[dict]:
+        record=None, profile=None, act_chunks=None) -> list[dict]:
     """Bench rows for every (algorithm, preset[, online-rotations mode, push-maps mode: None is
     the preset's own]); see the module doc. ``profile``: a directory for a Perfetto trace of
     two more updates of each row (``--iters`` > 0), one subdirectory per row."""
@@ -477,7 +480,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                 try:
                     if alg == "hclm":
                         row = bench_hclm(preset, mode, iters, assumptions, maps, push_share,
-                                         profile)
+                                         profile, act_chunks)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
                                        profile)
@@ -513,6 +516,23 @@ def _parts(row: dict) -> str:
 
 
 ALGORITHMS = ("bc-transporter", "bc-two-stream", "hclm")
+
+
+def parse_chunks(text: str) -> list[int | None]:
+    """``--act-chunks``: a comma-separated list of ``preset`` (None: the preset's own
+    ``HRLConfig.act_chunk``) and counts >= 0. Raises ValueError naming the bad item."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    out = []
+    for t in items:
+        if t == "preset":
+            out.append(None)
+        elif t.isdigit():
+            out.append(int(t))
+        else:
+            raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {t!r}")
+    if not out:
+        raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {text!r}")
+    return out
 
 
 def parse_list(text: str, valid, what: str) -> list[str]:

@@ -88,13 +88,18 @@ if [ "$DRY" = 1 ]; then
   NEED_TRAIN=20
 else
   BENCH_ENV=(--batch-sizes 1,256,4096 --iters 2)
-  # the update modes the training runs use (the "all" rows are CPU-only comparisons); HCLM
+  # the update modes the training runs use (the "all" rows are CPU-only comparisons); acting
+  # at the preset's act_chunk only (act_chunk 0 at 64 full-size worlds ran out of memory on an
+  # H200 and an H100, and its compile took 4 of the H100 lease's 8 benchmark minutes); HCLM
   # first (its rate is the one a lease must measure), both push-map modes (push-transitions
   # runs its transitions one at a time, batch all at once: which is faster on a GPU is
   # unmeasured)
   BENCH_TRAIN=(--presets "${CAMPAIGN_BENCH_PRESETS:-$PRESET}" --online-rotations touched
-               --algorithms hclm,bc-two-stream --push-maps push-transitions,batch --iters 5)
-  BC=()
+               --algorithms hclm,bc-two-stream --push-maps push-transitions,batch --iters 5
+               --act-chunks preset)
+  # no untrained-network comparison: an H100 lease (2026-12-22) killed BC while it ran, after
+  # the test, so no results.json came back and HCLM had no option
+  BC=(--set compare_untrained=false)
   HCLM=()
   EVAL=(--episodes 100 --batch-size 50)
   NEED_TRAIN=240

@@ -82,6 +82,10 @@ def test_bad_lists_are_refused(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--presets", "gpu"])
     assert "--presets must be a comma-separated list" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--act-chunks", "preset,all"])
+    assert "--act-chunks must list 'preset' and counts >= 0; got 'all'" in capsys.readouterr().err
+    assert bench_train.parse_chunks("preset, 0,8") == [None, 0, 8]
 
 
 def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network():
@@ -116,7 +120,7 @@ def test_acting_rate_times_the_policy_step(monkeypatch):
     monkeypatch.setattr(bench_train.hrl_train, "policy_step", policy_step)
     cfg = hrl_train.preset_config("small")
     out = bench_train.acting_rate(cfg, bc_train.preset_config("small", method="two-stream").network,
-                                  1, chunks=(0, 1))
+                                  1, chunks=(None, 1))  # None: the preset's own, 0 here
     assert set(out["act_decisions_per_s"]) == set(out["act_compile_s"]) == {1}
     assert all(math.isfinite(r) and r > 0 for r in out["act_decisions_per_s"].values())
     assert out["act_errors"] == {0: "RESOURCE_EXHAUSTED: Out of memory (simulated)"}

@@ -124,16 +124,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-# The two-process runs: 3 processes compiling at once take about 10 minutes of the shared 2-core
-# CPU (session 13), so they run with ``-m slow``; the initializer's checks below run in CI.
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    one_dir, two_dir = tmp_path_factory.mktemp("one"), tmp_path_factory.mktemp("two")
-    one = subprocess.run([sys.executable, "-c", SCRIPT, str(one_dir), TESTS], cwd=REPO, env=_env(),
-                         capture_output=True, text=True, timeout=900)
+def _one_and_two(script, one_dir, two_dir, *args):
+    """``script`` run alone, then as two processes on localhost: (one's RESULT, two RESULTs)."""
+    one = subprocess.run([sys.executable, "-c", script, str(one_dir), *args], cwd=REPO,
+                         env=_env(), capture_output=True, text=True, timeout=900)
     assert one.returncode == 0, one.stderr[-3000:]
     address = f"localhost:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(two_dir), TESTS], cwd=REPO,
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(two_dir), *args], cwd=REPO,
                               env=_env(JAX_COORDINATOR_ADDRESS=address, JAX_NUM_PROCESSES="2",
                                        JAX_PROCESS_ID=str(i)),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -141,14 +138,23 @@ def runs(tmp_path_factory):
     outs = []
     try:
         for p in procs:
-            stdout, stderr = p.communicate(timeout=900)
+            stdout, stderr = p.communicate(timeout=1200)
             assert p.returncode == 0, stderr[-3000:]
             outs.append(_result(stdout))
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
-    return _result(one.stdout), outs, two_dir
+    return _result(one.stdout), outs
+
+
+# The two-process runs: 3 processes compiling at once take about 10 minutes of the shared 2-core
+# CPU (session 13), so they run with ``-m slow``; the initializer's checks below run in CI.
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    one_dir, two_dir = tmp_path_factory.mktemp("one"), tmp_path_factory.mktemp("two")
+    one, two = _one_and_two(SCRIPT, one_dir, two_dir, TESTS)
+    return one, two, two_dir
 
 
 @pytest.mark.slow
@@ -183,6 +189,59 @@ def test_two_processes_write_files_once(runs):
     assert [p.name for p in (two_dir / "checkpoints").iterdir() if p.name.startswith("step_")] \
         == ["step_00000003"]
     assert not list(two_dir.rglob("*.tmp"))
+
+
+HCLM_SCRIPT = textwrap.dedent('''
+    import dataclasses, json, sys
+    from hclm_jax import sharding
+    initialized = sharding.maybe_initialize_distributed()
+    import jax
+    from hclm_jax.training import hrl_train, metrics
+    from tests.test_hrl_train import _config, _task, _untimed, numpy_variables
+
+    cfg = _config(epochs=1)  # small preset, the two-block test task, 2 worlds, 2-episode phases
+    res = hrl_train.run_hclm(_task(), cfg, sys.argv[1], "oracle",
+                             init_variables=numpy_variables(cfg, 0))
+    out = {"processes": jax.process_count(), "mesh": int(sharding.world_mesh().devices.size),
+           "records": [_untimed(r) for r in metrics.read_metrics(sys.argv[1])],
+           "test_success": res["test_success"], "updates": res["updates"]}
+    if jax.process_count() > 1:  # several seeds in one run stay one-process runs
+        try:
+            hrl_train.run_hclm(_task(), dataclasses.replace(cfg, seeds=(0, 1)),
+                               sys.argv[1] + "-seeds", "oracle")
+            out["seeds_refused"] = ""
+        except ValueError as e:
+            out["seeds_refused"] = str(e)
+    print("RESULT " + json.dumps(out))
+''')
+
+
+# An HCLM run over two processes (the real MJX env, DLAN's policy and update, replay, validation,
+# test, files) against the same run in one process: about 7 minutes of this 2-core CPU.
+@pytest.mark.slow
+def test_an_hclm_run_over_two_processes_is_the_one_process_run(tmp_path):
+    one, two = _one_and_two(HCLM_SCRIPT, tmp_path / "one", tmp_path / "two")
+    assert one["processes"] == 1 and one["updates"] > 0
+    assert [r["step"] for r in one["records"]] == [1, 1]  # epoch 1, then the test
+    for r in two:
+        assert r["processes"] == 2 and r["mesh"] == 2  # each process steps one of the 2 worlds
+        assert r["updates"] == one["updates"] and r["test_success"] == one["test_success"]
+        assert len(r["records"]) == len(one["records"])
+        for a, b in zip(one["records"], r["records"]):
+            assert a.keys() == b.keys()
+            for k in a:
+                if isinstance(a[k], float):  # losses and Q values: gradients summed across hosts
+                    np.testing.assert_allclose(b[k], a[k], rtol=1e-4, atol=1e-6, err_msg=k)
+                else:
+                    assert b[k] == a[k], k
+        assert "train in one process" in r["seeds_refused"]
+    # Files written once: one metrics line per record, one checkpoint, results and curve.
+    run = tmp_path / "two"
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == len(one["records"])
+    assert [p.name for p in (run / "checkpoints").iterdir() if p.name.startswith("step_")] \
+        == ["step_00000001"]
+    assert json.loads((run / "results.json").read_text())["updates"] == one["updates"]
+    assert (run / "learning_curve.png").exists() and not list(run.rglob("*.tmp"))
 
 
 def test_initializer_is_a_no_op_without_the_variables(monkeypatch):

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Sequence
 
 import hclm_jax  # noqa: F401  (XLA:CPU deadlock guard)
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -224,7 +225,10 @@ def build_scene(pool: Sequence[tuple[str, int]], config: SceneConfig | None = No
         mj_model = spec.compile()
     ids = _make_ids(mj_model, templates, names, park, config)
     _set_weld_identity(mj_model, ids)
-    model = mjx.put_model(mj_model, impl="jax")
+    # This process's first device, which is MJX's default of jax.devices()[0] in a one-process
+    # run; in a run over several processes that default is process 0's device, which the other
+    # processes cannot address (their jitted env programs would close over it).
+    model = mjx.put_model(mj_model, device=jax.local_devices()[0], impl="jax")
     return Scene(mj_model=mj_model, model=model, ids=ids, config=config, pool=pool)
 
 

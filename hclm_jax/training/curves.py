@@ -22,7 +22,10 @@ def _series(records, x_key: str, y_key: str) -> tuple[list, list]:
 
 
 def write_learning_curve(run_dir: str | os.PathLike, title: str = "") -> Path | None:
-    """Draw the curve of ``run_dir/metrics.jsonl``; returns the PNG's path (None: no records)."""
+    """Draw the curve of ``run_dir/metrics.jsonl``; returns the PNG's path (None: no records, or
+    a process other than process 0 of a run over several, which draws nothing)."""
+    if not metrics_lib._writes_files():
+        return None
     import matplotlib  # lazy: matplotlib costs about 1 s and only the curve needs it
 
     matplotlib.use("Agg")

@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hclm_jax import sharding
 from hclm_jax.algorithms import exploration
 from hclm_jax.algorithms.hrl import HRLTrainState
 from hclm_jax.env.env import PICK_PLACE, PUSH, EnvState
@@ -103,7 +104,8 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
     """
     hc, b = config.hrl, config.num_envs
     exp = hc.exploration
-    eps_high = jnp.float32(exploration.high_level_epsilon(exp, training=True))
+    # Keys and scalars go in replicated, beside worlds that may span several processes.
+    eps_high = sharding.replicate(jnp.float32(exploration.high_level_epsilon(exp, training=True)))
     t_epoch = time.perf_counter()
     train_state, replay_state, state = carry.train_state, carry.replay, carry.worlds
     episodes_started, env_steps = carry.episodes_started, carry.env_steps
@@ -116,18 +118,19 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
     while tally.episodes < hc.episodes_per_epoch:
         interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
         eps_push, beta = schedules(config, epoch, tally.episodes)
-        action, rec = rt.policy(train_state.variables, jax.random.fold_in(k_act, env_steps),
-                                state, eps_high, jnp.float32(eps_push))
+        k_step, k_update, eps, epoch_arr, beta_arr = sharding.replicate((
+            jax.random.fold_in(k_act, env_steps), jax.random.fold_in(k_upd, env_steps),
+            jnp.float32(eps_push), jnp.int32(epoch), jnp.float32(beta)))
+        action, rec = rt.policy(train_state.variables, k_step, state, eps_high, eps)
         new, info = rt.step(state, action)
         items, failed = transition_items(rt.view, rec, new, info)
         train_state, replay_state, s, n = rt.store_and_update(
-            train_state, replay_state, jax.random.fold_in(k_upd, env_steps), items, failed,
-            jnp.int32(epoch), jnp.float32(beta))
+            train_state, replay_state, k_update, items, failed, epoch_arr, beta_arr)
         if tally.steps == 0 and on_first_step is not None:
             on_first_step()
         tally.add_updates(int(n), s)
         env_steps += 1
-        done = tally.step(jax.device_get({"primitive": action.primitive, "failed": failed,
+        done = tally.step(sharding.to_host({"primitive": action.primitive, "failed": failed,
                                           "done": new.done, "reward": new.reward,
                                           "success": new.success, "steps": new.steps,
                                           "clipped": info["action_clipped"],

@@ -369,11 +369,12 @@ class FreshWorlds:
             here = episodes < self._first + self.n  # the rest comes from the next block
             idx = np.zeros(self.n, np.int32)
             idx[worlds[here]] = episodes[here] - self._first
-            taken = self._gather(block, jnp.asarray(idx))
+            # placed as the worlds are (they may span several processes: hclm_jax.sharding)
+            taken = self._gather(block, sharding.replicate(idx))
             mask = np.zeros(self.n, bool)
             mask[worlds[here]] = True
             state = taken if state is None and mask.all() else self._select(
-                jnp.asarray(mask), taken, state)
+                sharding.shard_worlds(mask), taken, state)
             worlds, episodes = worlds[~here], episodes[~here]
         return state
 

@@ -290,6 +290,11 @@ def run_hclm_seeds(task_name, config: HCLMConfig, run_dir, pick_place_policy=Non
                          f"{seeds}: use hrl_train.run_hclm for one")
     if init_variables is not None and len(init_variables) != len(seeds):
         raise ValueError(f"{len(init_variables)} init_variables for {len(seeds)} seeds")
+    if jax.process_count() > 1:  # the seed axis is not laid over the processes' devices
+        raise ValueError(f"several seeds in one HCLM run ({list(seeds)}) train in one process; "
+                         f"this run has {jax.process_count()} (jax.distributed): start one "
+                         "several-process run per seed (--seed S), or drop the distributed "
+                         "variables for a one-process --seeds run")
     task_obj, task_name = hrl_train._task_object(task_name, config)
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
