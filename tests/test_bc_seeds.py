@@ -2,7 +2,7 @@
 
 A two-seed ``make_train`` of a tiny Transporter (4 updates at batch 2, validation by a fake
 evaluator that reads the weights) against two one-seed runs of the same seeds sharing one
-compiled update: the same final parameters and optimizer states, training losses and
+compiled update, and a three-seed run against three (issue 16 item 4): the same final parameters and optimizer states, training losses and
 validation numbers per seed, to float tolerance (the vmapped update is another XLA program).
 """
 import json
@@ -41,29 +41,42 @@ def fake_eval(agent, seeds):
             "episodes": len(seeds)}
 
 
+THIRD = 7  # issue 16 item 4: a 3-seed run against three one-seed runs
+
+
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def singles(tmp_path_factory):
+    """{seed: (one-seed result, its metrics records)} for SEEDS and THIRD."""
     data = _data()
-    one_cfg = _config(seed=SEEDS[0])
-    learner = bc_train.transporter_learner(one_cfg)  # one compiled update for both seeds
-    singles = []
-    for s in SEEDS:
+    learner = bc_train.transporter_learner(_config(seed=SEEDS[0]))  # one compiled update
+    out = {}
+    for s in (*SEEDS, THIRD):
         d = tmp_path_factory.mktemp(f"seed{s}")
-        cfg = _config(seed=s)
-        res = bc_train.make_train(cfg, data, d, fake_eval, progress=False, learner=learner)(
-            jax.random.PRNGKey(s))
-        singles.append((res, metrics.read_metrics(d)))
+        res = bc_train.make_train(_config(seed=s), data, d, fake_eval, progress=False,
+                                  learner=learner)(jax.random.PRNGKey(s))
+        out[s] = (res, metrics.read_metrics(d))
+    return out
+
+
+def _seeds_run(tmp_path_factory, seeds):
     d = tmp_path_factory.mktemp("seeds")
-    cfg = _config(seeds=SEEDS)
+    cfg = _config(seeds=seeds)
     seeds_learner = bc_train.transporter_learner(cfg)
-    multi = bc_train.make_train(cfg, data, d, fake_eval, progress=False,
+    multi = bc_train.make_train(cfg, _data(), d, fake_eval, progress=False,
                                 learner=seeds_learner)(bc_train.seed_keys(cfg))
-    return singles, multi, metrics.read_metrics(d), d, seeds_learner
+    return multi, metrics.read_metrics(d), d, seeds_learner
 
 
-def test_two_seeds_in_one_run_equal_two_runs(runs):
-    singles, multi, records, _, _ = runs
-    assert np.asarray(multi.state.step).tolist() == [4, 4]
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, singles):
+    multi, records, d, seeds_learner = _seeds_run(tmp_path_factory, SEEDS)
+    return [singles[s] for s in SEEDS], multi, records, d, seeds_learner
+
+
+def _equal_to_single_runs(multi, records, singles, seeds):
+    """Each seed's slice of the several-seed run: the one-seed run's parameters and optimizer
+    state, training losses and validation numbers, to float tolerance."""
+    assert np.asarray(multi.state.step).tolist() == [4] * len(seeds)
     for i, (res, recs) in enumerate(singles):
         stacked = bc_train.seed_slice(multi.state, i)
         for a, b in zip(jax.tree.leaves(stacked), jax.tree.leaves(res.state)):
@@ -74,11 +87,16 @@ def test_two_seeds_in_one_run_equal_two_runs(runs):
             # vmapped and the plain program. The step counter is checked above.
             if np.size(b) > 1:
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
-        s = SEEDS[i]
+        s = seeds[i]
         for r_multi, r_one in zip(records, recs):
             for k in ("train/loss_pick", "train/loss_place", "eval/success_rate"):
                 np.testing.assert_allclose(r_multi[k.replace("/", f"/seed_{s}/", 1)], r_one[k],
                                            rtol=1e-4)
+
+
+def test_two_seeds_in_one_run_equal_two_runs(runs):
+    singles, multi, records, _, _ = runs
+    _equal_to_single_runs(multi, records, singles, SEEDS)
     # The seeds differ (independent initialisations and batches), and the mean is their mean.
     a, b = (bc_train.seed_slice(multi.state, i).pick.params for i in range(2))
     assert not np.allclose(max(jax.tree.leaves(a), key=np.size),
@@ -87,6 +105,14 @@ def test_two_seeds_in_one_run_equal_two_runs(runs):
     assert r["eval/success_rate"] == pytest.approx(
         np.mean([r[f"eval/seed_{s}/success_rate"] for s in SEEDS]))
     assert r["eval/success_rate_std"] > 0
+
+
+def test_three_seeds_in_one_run_equal_three_runs(tmp_path_factory, singles):
+    seeds = (*SEEDS, THIRD)
+    multi, records, _, _ = _seeds_run(tmp_path_factory, seeds)
+    _equal_to_single_runs(multi, records, [singles[s] for s in seeds], seeds)
+    assert records[-1]["eval/success_rate"] == pytest.approx(
+        np.mean([records[-1][f"eval/seed_{s}/success_rate"] for s in seeds]))
 
 
 def test_seed_stacked_checkpoint_loads_each_seed(runs):
