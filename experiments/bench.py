@@ -408,7 +408,7 @@ def main(argv=None):
                    help="--what train: HCLM update modes (HRLConfig.online_rotations)")
     p.add_argument("--push-maps", default="preset",
                    help="--what train: HCLM push-map modes (HRLConfig.push_maps: preset (each "
-                        "preset's own: push-transitions for default, batch for cpu and small), "
+                        "preset's own: batch for every preset), "
                         "push-transitions, batch)")
     p.add_argument("--push-share", type=float, default=None,
                    help="--what train: share of push transitions in sampled batches assumed "

@@ -5,7 +5,7 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
 
 - XLA's own analysis of the compiled update (``Compiled.cost_analysis``: FLOPs and bytes
   accessed; ``Compiled.memory_analysis``: temporary, argument and output bytes), lowering and
-  compile seconds; for the default ``push_maps="push-transitions"`` update, whose transitions
+  compile seconds; for a ``push_maps="push-transitions"`` update, whose transitions
   run in turn under a ``lax.cond`` each, the FLOPs are the expected ones at ``--push-share``
   push transitions (``bench_hclm``);
 - with ``--iters N > 0``: the measured updates/s of N updates on real (random) inputs after one

@@ -92,10 +92,10 @@ else
   # at the preset's act_chunk only (act_chunk 0 at 64 full-size worlds ran out of memory on an
   # H200 and an H100, and its compile took 4 of the H100 lease's 8 benchmark minutes); HCLM
   # first (its rate is the one a lease must measure), both push-map modes (push-transitions
-  # runs its transitions one at a time, batch all at once: which is faster on a GPU is
-  # unmeasured)
+  # runs its transitions one at a time, batch all at once; on an H200 batch ran 11.3
+  # updates/s against 4.89, 2026-12-22, so batch is every preset's now)
   BENCH_TRAIN=(--presets "${CAMPAIGN_BENCH_PRESETS:-$PRESET}" --online-rotations touched
-               --algorithms hclm,bc-two-stream --push-maps push-transitions,batch --iters 5
+               --algorithms hclm,bc-two-stream --push-maps batch,push-transitions --iters 5
                --act-chunks preset)
   # no untrained-network comparison: an H100 lease (2026-12-22) killed BC while it ran, after
   # the test, so no results.json came back and HCLM had no option

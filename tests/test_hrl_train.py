@@ -96,7 +96,7 @@ def test_config_checks():
         hrl_train.preset_config("huge")
     # The budget is not part of what a resume must agree with, nor how the update computes.
     assert hrl_train.with_hrl(cfg, epochs=7).checkpoint_config() == cfg.checkpoint_config()
-    assert default.hrl.push_maps == "push-transitions" and cfg.hrl.push_maps == "batch"
+    assert default.hrl.push_maps == cfg.hrl.push_maps == "batch"  # batch: faster on a GPU
     assert (hrl_train.with_hrl(cfg, push_maps="push-transitions").checkpoint_config()
             == cfg.checkpoint_config())
     with pytest.raises(ValueError, match="push_maps"):

@@ -1,9 +1,11 @@
 """Worlds and update samples split over several (fake CPU) devices give the numbers of one device.
 
-Each check runs in a subprocess started with ``--xla_force_host_platform_device_count=2`` (the
+Each check runs in a subprocess started with ``--xla_force_host_platform_device_count=4`` (the
 device count is fixed when JAX starts, so the rest of the suite keeps one device); inside it,
-``HCLM_JAX_DEVICES`` switches the world mesh between 1 and 2 devices, so both runs share one
-process and its compiled env.
+``HCLM_JAX_DEVICES`` switches the world mesh between 1, 2 and 4 devices, so the runs share one
+process and its compiled env. The oracle episodes (2 worlds) run on 1 and 2 devices, the BC and
+DLAN updates on 1, 2 and 4 (DLAN's batch of 4: one sample per device; BC's batch of 2, which 4
+devices do not divide, replicated).
 """
 import json
 import os
@@ -45,8 +47,8 @@ SCRIPT = textwrap.dedent('''
     # 2. BC: three updates of a tiny Transporter on 2 samples, samples split over the devices.
     sys.path.insert(0, sys.argv[1])
     import tiny_bc
-    for n in (1, 2):
-        on(n)
+    for n in (1, 2, 4):
+        out[f"mesh{n}"] = on(n)
         out[f"bc{n}"] = tiny_bc.three_updates(sharding)[0]
     # 3. HCLM: three DLAN updates on a batch of 4 split over the devices.
     rng = np.random.default_rng(0)
@@ -63,7 +65,7 @@ SCRIPT = textwrap.dedent('''
                       is_random_push=full(False, bool), r_t=jnp.array([1.0, 0.0, 0.5, 1.0]),
                       done_t=jnp.array([True, False, False, True]), obs_t=obs[::-1],
                       weights=jnp.ones((4,), jnp.float32))
-    for n in (1, 2):
+    for n in (1, 2, 4):
         on(n)
         s = sharding.replicate(hrl.init_train_state(jax.random.key(0), tcfg, obs))
         upd = jax.jit(lambda s, b: hrl.update_step(s, sharding.constrain_worlds(b), 3, tcfg))
@@ -79,7 +81,7 @@ SCRIPT = textwrap.dedent('''
 @pytest.fixture(scope="module")
 def two_device_run():
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
     env["JAX_PLATFORMS"] = "cpu"
     env.pop("HCLM_JAX_DEVICES", None)
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(Path(__file__).resolve().parent)], cwd=REPO, env=env, capture_output=True,
@@ -91,7 +93,7 @@ def two_device_run():
 
 def test_worlds_are_split_over_the_devices(two_device_run):
     r = two_device_run
-    assert r["devices"] == 2 and r["mesh1"] == 1 and r["mesh2"] == 2
+    assert r["devices"] == 4 and (r["mesh1"], r["mesh2"], r["mesh4"]) == (1, 2, 4)
     assert r["reset_devices1"] == 1 and r["reset_devices2"] == 2
 
 
@@ -101,11 +103,13 @@ def test_episodes_on_two_devices_equal_one_device(two_device_run):
 
 
 @pytest.mark.parametrize("which", ["bc", "hrl"])
-def test_updates_on_two_devices_equal_one_device(two_device_run, which):
-    one, two = two_device_run[f"{which}1"], two_device_run[f"{which}2"]
+def test_updates_on_two_and_four_devices_equal_one_device(two_device_run, which):
+    one = two_device_run[f"{which}1"]
     import numpy as np
 
-    np.testing.assert_allclose(two, one, rtol=1e-4, atol=1e-6)
+    for n in (2, 4):
+        np.testing.assert_allclose(two_device_run[f"{which}{n}"], one, rtol=1e-4, atol=1e-6,
+                                   err_msg=f"{n} devices")
     assert np.ravel(one)[0] != np.ravel(one)[-1]  # the updates changed the parameters
 
 

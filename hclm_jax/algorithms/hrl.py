@@ -9,7 +9,7 @@ Module-level, pure and jittable (brax / purejaxrl style; bind the config with
   pass (``online_outputs``) computes, by default (``HRLConfig.online_rotations="touched"``), only
   the 3 push rotations the SEQ loss can touch (``touched_bins``) and the high-level head; the
   target pass runs all K rotations of o_t without gradient. With
-  ``HRLConfig.push_maps="push-transitions"`` (the ``default`` GPU preset's; ``_network_outputs``)
+  ``HRLConfig.push_maps="push-transitions"`` (fewer FLOPs, slower on a GPU; ``_network_outputs``)
   only push transitions get push maps, online and target; a pick&place transition runs the
   high-level head alone.
 - ``update_step(state, batch, epoch, config)``: one gradient step, the hard target update and

@@ -214,7 +214,7 @@ class HRLConfig:
         over the computed bins only. With K < 3 both modes compute every bin.
       push_maps: which transitions of a sampled batch get push maps in the update (online
         and target; ``hrl.hrl_loss``). ``"batch"`` (default): every transition's, in one
-        batched pass. ``"push-transitions"`` (ours; the ``default`` GPU preset's): only those whose
+        batched pass. ``"push-transitions"`` (ours): only those whose
         high-level action was push; each transition of the batch runs in turn
         (``jax.lax.map``), and a pick&place transition runs the high-level head alone, online
         and target (``X(a) = 0`` gives its push loss and push TD error nothing to read, and the
@@ -223,8 +223,10 @@ class HRLConfig:
         the work falls with the share of pick&place transitions in the sampled batches
         (0.42-0.44 in session 14's cpu-preset HCLM run: its ``train/push_fraction``,
         prioritized replay favouring pushes), but XLA:CPU compiles the update about 3.5 times
-        slower (docs/design-notes.md "Push maps for push transitions only"), hence "batch" for
-        the CPU presets and the tests. The logged ``train/q_push_max`` is then the mean over
+        slower (docs/design-notes.md "Push maps for push transitions only"), and on an H200 the
+        default preset's update ran 4.89 updates/s against 11.3 with "batch" (the transitions in
+        turn launch more, smaller kernels; docs/results.md session 22), hence "batch" for every
+        preset. The logged ``train/q_push_max`` is then the mean over
         the batch's push transitions.
       act_chunk: how a batched decision runs its networks (``hrl_runtime.policy_step``). 0
         (default): DLAN's high level and every rotated push map, and the pick&place option, on

@@ -164,9 +164,10 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
       ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
       (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8)
-      but ``push_maps="push-transitions"`` (push maps in the update for push transitions
-      only) and ``act_chunk=8`` (acting runs the option and the push maps only on the worlds
-      that use them, 8 at a time).
+      but ``act_chunk=8`` (acting runs the option and the push maps only on the worlds that
+      use them, 8 at a time). ``push_maps`` is HRLConfig's ``"batch"``: on an H200 that update
+      ran 11.3 updates/s against 4.89 for ``"push-transitions"``, which does fewer FLOPs but
+      runs the transitions in turn (docs/results.md session 22).
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
@@ -218,9 +219,10 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     else:  # bfloat16 compute on a GPU (presets.compute_dtype: mixed precision, issue 12)
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
                                                    dtype=presets.compute_dtype(preset)))
-        # docs/design-notes.md, issue 12 items 2 ("Push maps for push transitions only") and 5
-        # ("Acting runs each network only on the worlds that use it")
-        hc = HRLConfig(push_maps="push-transitions", act_chunk=8)
+        # docs/design-notes.md, issue 12 item 5 ("Acting runs each network only on the worlds
+        # that use it"); push maps for every transition ("Push maps for push transitions
+        # only": measured slower on a GPU, session 22)
+        hc = HRLConfig(act_chunk=8)
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
