@@ -414,8 +414,9 @@ def main(argv=None):
                    help="--what train: share of push transitions in sampled batches assumed "
                         "for push-maps=push-transitions (default 0.56, measured)")
     p.add_argument("--h100-share", type=float, default=None,
-                   help="--what train: share of the H100 bf16 peak assumed (default 0.077, what "
-                        "the default HCLM update reached on one H200)")
+                   help="--what train: share of the H100 bf16 peak assumed for every row (default: "
+                        "each update's share measured on one H200: HCLM 0.29 with push maps "
+                        "batch, 0.077 push-transitions, BC 0.046)")
     p.add_argument("--act-chunks", default="preset,0",
                    help="--what train: the HRLConfig.act_chunk values whose HCLM acting is "
                         "timed (preset: the preset's own; 0: every network on every world, "
@@ -454,10 +455,10 @@ def main(argv=None):
             chunks = bt.parse_chunks(args.act_chunks)
         except ValueError as e:
             p.error(str(e))
-        share = bt.H100_SHARE if args.h100_share is None else args.h100_share
+        share = args.h100_share
         rate = args.env_steps_per_s
         push_share = bt.PUSH_SHARE if args.push_share is None else args.push_share
-        if (not 0 < share <= 1 or (rate is not None and rate <= 0) or args.iters < 0
+        if ((share is not None and not 0 < share <= 1) or (rate is not None and rate <= 0) or args.iters < 0
                 or not 0 <= push_share <= 1):
             p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
                     "> 0 and --iters >= 0")
