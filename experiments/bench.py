@@ -458,8 +458,8 @@ def main(argv=None):
         share = args.h100_share
         rate = args.env_steps_per_s
         push_share = bt.PUSH_SHARE if args.push_share is None else args.push_share
-        if ((share is not None and not 0 < share <= 1) or (rate is not None and rate <= 0) or args.iters < 0
-                or not 0 <= push_share <= 1):
+        if ((share is not None and not 0 < share <= 1) or (rate is not None and rate <= 0)
+                or args.iters < 0 or not 0 <= push_share <= 1):
             p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
                     "> 0 and --iters >= 0")
         if args.profile is not None and args.iters == 0:

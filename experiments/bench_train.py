@@ -61,7 +61,7 @@ from hclm_jax.training import bc_policy, bc_train, bc_update, hrl_train
 H100_PEAK_TFLOPS = 790.0  # dense bf16 matmul measured on one H100 (issue 12)
 # Measured, not assumed: XLA:CPU's FLOPs of each default-preset update times the updates/s one
 # H200 timed, over the H100's bf16 peak (the H200 has the same compute and more memory
-# bandwidth; docs/results.md sessions 20 and 22, docs/design-notes.md "The projection's share").
+# bandwidth; docs/results.md sessions 20 and 22, docs/design-notes.md "A share per update").
 # - HCLM, push_maps="batch" (every preset's since session 22): 20 298 GFLOP (session 23) x
 #   11.30 updates/s = 229 TFLOP/s, 29 % of the peak;
 # - HCLM, push_maps="push-transitions": 12 478 GFLOP x 4.89 = 61 TFLOP/s, 7.7 %;
@@ -521,7 +521,8 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                     for c, msg in row.get("act_errors", {}).items():
                         print(f"    acting with act_chunk {c} failed: {msg}")
                 row.update(device=device, flops_counted=flops_counted(), assumptions={
-                    **assumptions, "share": row.pop("share", share), "episode_length_hclm": EPISODE_LENGTH,
+                    **assumptions, "share": row.pop("share", share),
+                    "episode_length_hclm": EPISODE_LENGTH,
                     "gpu_env_batch_s": {str(k): v for k, v in GPU_ENV_BATCH_S.items()},
                     "gpu_env_slowdown": GPU_ENV_SLOWDOWN,
                     "episode_length_bc": BC_EPISODE_LENGTH, "push_share": push_share})

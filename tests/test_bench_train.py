@@ -16,7 +16,8 @@ def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
     for row in hclm_rows:
         assert row["what"] == "train" and row["algorithm"] == "hclm" and "error" not in row
         assert row["gflop"] > 0 and row["temp_gb"] > 0 and row["compile_s"] > 0
-        assert row["projected_total_min"] > 0 and row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:batch"]
+        assert row["projected_total_min"] > 0
+        assert row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:batch"]
         json.dumps(row)
 
 
@@ -30,7 +31,8 @@ def test_projection_adds_updates_acting_and_batched_env_steps(hclm_rows):
     # small preset: 2 epochs x (2 training + 2 validation episodes) + 2 test, 8 steps each
     assert hclm_rows[0]["projected_env_steps"] == (2 * (2 + 2) + 2) * bench_train.EPISODE_LENGTH
     # the acting runs on every world-step: the same share of the same peak as the updates
-    row, flops_per_s = hclm_rows[0], bench_train.H100_SHARE["hclm:batch"] * bench_train.H100_PEAK_TFLOPS * 1e12
+    row = hclm_rows[0]
+    flops_per_s = bench_train.H100_SHARE["hclm:batch"] * bench_train.H100_PEAK_TFLOPS * 1e12
     assert row["projected_act_s"] == pytest.approx(
         row["act_gflop_per_world_step"] * 1e9 * row["projected_env_steps"] / flops_per_s)
 
