@@ -82,15 +82,24 @@ def rollout(name):
     return _ROLLOUTS[name]
 
 
-def tests_for(name):
+def tests_for(name, cluttered_slow=False):
     """A task file's episode tests of ``name`` and its module fixture that drops the cached
     rollouts at the end of the file: ``test_clean_oracle_succeeds,
-    test_cluttered_version_occludes_targets, _free_rollouts = tests_for(NAME)``."""
+    test_cluttered_version_occludes_targets, _free_rollouts = tests_for(NAME)``.
+
+    ``cluttered_slow`` puts the cluttered test under the ``slow`` marker: the clutter code is
+    shared by every task, so the fast suite checks it on stack-block-pyramid (Table V's task)
+    and leaves the other two, each a cluttered scene's compile of about 2 min, to ``-m slow``
+    (CI time, session 24)."""
     def test_clean_oracle_succeeds():
         check_clean_oracle_succeeds(name)
 
     def test_cluttered_version_occludes_targets():
         check_cluttered_version_occludes_targets(name)
+
+    if cluttered_slow:
+        test_cluttered_version_occludes_targets = pytest.mark.slow(
+            test_cluttered_version_occludes_targets)
 
     @pytest.fixture(scope="module", autouse=True)
     def free_rollouts():

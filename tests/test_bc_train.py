@@ -195,6 +195,7 @@ def test_agent_gives_valid_greedy_actions():
     assert hrl_train.valued_option(lambda key, state: None) is None
 
 
+@pytest.mark.slow  # about 2 min; CI time (session 24). The fast suite resumes BC in tests/test_kill_resume.py
 def test_resume_equals_uninterrupted_run_and_keeps_best(dataset, tmp_path):
     data = _corner(bc_train.transitions_from_dataset(dataset, n_demos=2))
     calls = []

@@ -104,6 +104,7 @@ def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network
     assert bench_train.chunked_acting_gflops(dict(row), 1, 1, 0.25) == pytest.approx(10 + 25 + 30)
 
 
+@pytest.mark.slow  # about 3 min (compiles the small preset's policy step); CI time (session 24)
 def test_acting_rate_times_the_policy_step(monkeypatch):
     """``acting_rate``: the small preset's policy step with one world per pass
     (``act_chunk=1``), compiled and timed (a positive, finite rate); a chunk size that fails

@@ -154,12 +154,13 @@ def test_same_key_same_result(sim):
 
 
 def test_random_primitives_stay_finite_in_a_batch():
-    """50 random primitives (2 envs x 25 steps) among 16 loose blocks: no NaN, nothing explodes."""
+    """24 random primitives (2 envs x 12 steps) among 16 loose blocks: no NaN, nothing explodes.
+    (25 steps until session 24, cut for CI time; ``python -m experiments.fuzz`` runs thousands.)"""
     env = E.Env(BlocksTask(n_blocks=16))
     benv = E.BatchedEnv(env)
     st = benv.reset(jax.random.split(jax.random.PRNGKey(0), 2))
     rng = np.random.default_rng(0)
-    for _ in range(25):
+    for _ in range(12):
         prim = rng.integers(0, 2, 2)
         # Aim at occupied pixels half of the time, so that picks and pushes hit blocks.
         seg = np.asarray(st.obs.segmentation)

@@ -96,6 +96,7 @@ def test_several_seed_results_give_mean_and_std(runs):
     assert "(2 seeds)" in report._success(rows[0])
 
 
+@pytest.mark.slow  # about 2 min; CI time (session 24)
 def test_resume_with_one_seed_an_epoch_behind(runs, tmp_path):
     """A run killed between two seeds' checkpoints: the seed behind trains its epoch alone (the
     other waits), then both are tested."""

@@ -314,13 +314,18 @@ def test_chunked_acting_equals_every_world(state):
         return (Action(primitive=jnp.int32(1), p0=p, p1=p + 2,
                        rot=jax.random.randint(key, (), 0, 36)), w.steps != 1)
 
+    compiled = {}  # one compile per (mode, chunk); the key and the rates are arguments
+
     def step(mode, chunk, key, eps_high, eps_push):
-        cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(
-            CONFIG.hrl, high_level=mode, act_chunk=chunk))
-        fn = jax.jit(lambda k: hrl_train.policy_step(cfg, 1, option, None, state.variables, k,
-                                                     world, jnp.float32(eps_high),
-                                                     jnp.float32(eps_push)))
-        return jax.tree.map(np.asarray, fn(jax.random.key(key)))
+        if (mode, chunk) not in compiled:
+            cfg = dataclasses.replace(CONFIG, hrl=dataclasses.replace(
+                CONFIG.hrl, high_level=mode, act_chunk=chunk))
+            compiled[mode, chunk] = jax.jit(
+                lambda k, e_high, e_push, cfg=cfg: hrl_train.policy_step(
+                    cfg, 1, option, None, state.variables, k, world, e_high, e_push))
+        out = compiled[mode, chunk](jax.random.key(key), jnp.float32(eps_high),
+                                    jnp.float32(eps_push))
+        return jax.tree.map(np.asarray, out)
 
     seen = set()
     for mode in ("learned", "alternating"):
@@ -420,9 +425,10 @@ def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, los
     assert float(aux_t["loss_push"]) > 0
 
 
+@pytest.mark.slow  # the lax.map update's compile, about 1.5 min; a non-default mode (CI time, session 24)
 def test_push_maps_of_push_transitions_only_give_the_batched_loss_gradient_and_priorities(
         state, loss_grad):
-    """``push_maps="push-transitions"`` (the default preset's: transitions in turn, pick&place
+    """``push_maps="push-transitions"`` (an option: transitions in turn, pick&place
     ones on the high-level head alone; with ``online_rotations="touched"``) equals one batched pass over
     every map of every transition, with push and pick&place transitions mixed in the batch."""
     base = make_batch(r_t=0.75)

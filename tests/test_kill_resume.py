@@ -409,7 +409,11 @@ def _bc_kill_point(run_dir: Path, sig):
     return None
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+# SIGTERM under ``slow`` (CI time, session 24): the fast suite's SIGTERM checks are the two tests
+# of the interrupt handler above.
+@pytest.mark.parametrize("sig", [signal.SIGKILL,
+                                 pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
+                         ids=["SIGKILL", "SIGTERM"])
 def test_bc_run_killed_resumes_to_the_unbroken_run(sig, bc_quick_reference, cli_env,
                                                    synthetic_demos, tmp_path):
     run_dir = tmp_path / "bc"

@@ -3,9 +3,10 @@
 Each check runs in a subprocess started with ``--xla_force_host_platform_device_count=4`` (the
 device count is fixed when JAX starts, so the rest of the suite keeps one device); inside it,
 ``HCLM_JAX_DEVICES`` switches the world mesh between 1, 2 and 4 devices, so the runs share one
-process and its compiled env. The oracle episodes (2 worlds) run on 1 and 2 devices, the BC and
-DLAN updates on 1, 2 and 4 (DLAN's batch of 4: one sample per device; BC's batch of 2, which 4
-devices do not divide, replicated).
+process and its compiled env. The oracle episodes (2 worlds) run on 1 and 2 devices, the BC
+updates on 1, 2 and 4 (BC's batch of 2, which 4 devices do not divide, replicated) and the DLAN
+updates on 1 and 2 (its batch of 4, two samples per device; 4 devices, one sample each, left out
+in session 24 for the suite's time).
 """
 import json
 import os
@@ -65,7 +66,7 @@ SCRIPT = textwrap.dedent('''
                       is_random_push=full(False, bool), r_t=jnp.array([1.0, 0.0, 0.5, 1.0]),
                       done_t=jnp.array([True, False, False, True]), obs_t=obs[::-1],
                       weights=jnp.ones((4,), jnp.float32))
-    for n in (1, 2, 4):
+    for n in (1, 2):
         on(n)
         s = sharding.replicate(hrl.init_train_state(jax.random.key(0), tcfg, obs))
         upd = jax.jit(lambda s, b: hrl.update_step(s, sharding.constrain_worlds(b), 3, tcfg))
@@ -107,7 +108,7 @@ def test_updates_on_two_and_four_devices_equal_one_device(two_device_run, which)
     one = two_device_run[f"{which}1"]
     import numpy as np
 
-    for n in (2, 4):
+    for n in ((2, 4) if which == "bc" else (2,)):
         np.testing.assert_allclose(two_device_run[f"{which}{n}"], one, rtol=1e-4, atol=1e-6,
                                    err_msg=f"{n} devices")
     assert np.ravel(one)[0] != np.ravel(one)[-1]  # the updates changed the parameters

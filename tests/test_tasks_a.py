@@ -327,7 +327,11 @@ def test_clean_oracle_succeeds(name):
         assert (r.progress[0] == 1.0).sum() >= 9
 
 
-@pytest.mark.parametrize("name", TASKS)
+# The clutter code is shared by every task: the fast suite checks it on place-red-in-green (the
+# CPU-scale HCLM runs' task) and the other two under ``slow`` (each a cluttered scene's compile,
+# about 2 min; CI time, session 24).
+@pytest.mark.parametrize("name", [n if n == "place-red-in-green" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in TASKS])
 def test_cluttered_resets_steps_and_occludes(name):
     c = _cluttered(name)
     clean = _rollout(name)

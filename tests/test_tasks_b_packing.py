@@ -13,7 +13,7 @@ from hclm_jax.env import tasks
 from hclm_jax.env.tasks import packing_boxes
 
 test_clean_oracle_succeeds, test_cluttered_version_occludes_targets, _free_rollouts = (
-    episodes.tests_for("packing-boxes"))
+    episodes.tests_for("packing-boxes", cluttered_slow=True))
 
 
 def test_packing_boxes_halves_the_physics_step_and_keeps_the_control_step():

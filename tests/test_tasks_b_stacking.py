@@ -10,7 +10,7 @@ from hclm_jax.env.tasks import stack_block_pyramid as P
 from test_tasks_b import BASE_XY, BASE_YAW
 
 test_clean_oracle_succeeds, test_cluttered_version_occludes_targets, _free_rollouts = (
-    episodes.tests_for("block-stacking"))
+    episodes.tests_for("block-stacking", cluttered_slow=True))
 
 
 def test_block_stacking_levels_count_bottom_up():
