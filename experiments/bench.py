@@ -410,13 +410,17 @@ def main(argv=None):
                    help="--what train: HCLM push-map modes (HRLConfig.push_maps: preset (each "
                         "preset's own: batch for every preset), "
                         "push-transitions, batch)")
+    p.add_argument("--correlations", default="preset",
+                   help="--what train: BC transport correlations (TransporterConfig.correlation: "
+                        "preset (the preset's own: conv for default, fft for cpu), conv, fft)")
     p.add_argument("--push-share", type=float, default=None,
                    help="--what train: share of push transitions in sampled batches assumed "
                         "for push-maps=push-transitions (default 0.56, measured)")
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed for every row (default: "
                         "each update's share measured on one H200: HCLM 0.29 with push maps "
-                        "batch, 0.077 push-transitions, BC 0.046)")
+                        "batch, 0.077 push-transitions; BC with the fft correlation 0.185 Transporter, "
+                        "0.090 two-stream, with conv 0.046-0.048)")
     p.add_argument("--act-chunks", default="preset,0",
                    help="--what train: the HRLConfig.act_chunk values whose HCLM acting is "
                         "timed (preset: the preset's own; 0: every network on every world, "
@@ -453,6 +457,8 @@ def main(argv=None):
             maps = [None if m == "preset" else m for m in bt.parse_list(
                 args.push_maps, ("preset", "push-transitions", "batch"), "--push-maps")]
             chunks = bt.parse_chunks(args.act_chunks)
+            corrs = [None if c == "preset" else c for c in bt.parse_list(
+                args.correlations, ("preset", "conv", "fft"), "--correlations")]
         except ValueError as e:
             p.error(str(e))
         share = args.h100_share
@@ -467,7 +473,7 @@ def main(argv=None):
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
-               profile=args.profile, act_chunks=chunks)
+               profile=args.profile, act_chunks=chunks, correlations=corrs)
         return
     if args.what == "devices":
         import jax

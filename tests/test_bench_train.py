@@ -88,6 +88,22 @@ def test_bad_lists_are_refused(capsys):
         bench.main(["--what", "train", "--act-chunks", "preset,all"])
     assert "--act-chunks must list 'preset' and counts >= 0; got 'all'" in capsys.readouterr().err
     assert bench_train.parse_chunks("preset, 0,8") == [None, 0, 8]
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--correlations", "conv,dft"])
+    assert "--correlations must be a comma-separated list" in capsys.readouterr().err
+
+
+def test_a_bc_row_takes_the_correlation_asked_for_and_its_measured_share():
+    """``--correlations fft`` on the small preset (whose own is "conv"): the row says so and
+    projects at the share measured for that BC update."""
+    (row,) = bench_train.run(["small"], ["bc-transporter"], ["touched"], iters=0, out=None,
+                             correlations=["fft"])
+    assert "error" not in row and row["algorithm"] == "bc-transporter"
+    assert row["correlation"] == "fft" and row["gflop"] > 0
+    assert row["assumptions"]["share"] == bench_train.H100_SHARE["bc-transporter:fft"]
+    for method in ("transporter", "two-stream"):
+        for corr in ("conv", "fft"):  # every BC row of every preset finds its share
+            assert 0 < bench_train.default_share(f"bc-{method}", corr) < 1
 
 
 def test_chunked_acting_counts_whole_chunks_of_the_worlds_that_need_each_network():

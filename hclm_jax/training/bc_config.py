@@ -150,9 +150,14 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
     everywhere, and the FFT correlation (``correlation="fft"``). The transport cross-correlation costs
     (H + 2 pad)(W + 2 pad) crop^2 K R multiply-adds per sample (38 GFLOP forward at 64 x 64 and
     36 rotations), minutes per update on a loaded 2-core CPU; 16 x 16 cuts it 16-fold.
-    On a GPU the ``default`` preset computes in bfloat16 (float32 parameters and losses) and
-    every preset runs the "conv" correlation at the backend's default precision
-    (``presets.compute_dtype``, ``presets.correlation_precision``; issue 12 item 3).
+    ``default`` computes the correlation by FFT too: the same sum in float32
+    (``transporter.cross_correlate_fft``), and on one H100 the Transporter BC update ran 4.7x
+    faster with it than with the 64 x 64-kernel convolution (24.0 against 5.05 updates/s,
+    two-stream 10.3 against 4.7; docs/results.md session 25). ``small`` keeps Ravens' "conv"
+    (the smoke preset, which also keeps that path exercised).
+    On a GPU the ``default`` preset computes in bfloat16 (float32 parameters and losses); a
+    "conv" correlation runs at the backend's default precision (``presets.compute_dtype``,
+    ``presets.correlation_precision``; issue 12 item 3).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")
@@ -173,7 +178,8 @@ def network_config(method: str, preset: str = "default", clip_weights: str | Non
         ts = TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights, dtype=dtype)
     backbone = "resnet43" if method == "transporter" else "two_stream"
     crop = {"small": {"crop_size": 16, "pad": 8},
-            "cpu": {"crop_size": 32, "pad": 16, "downsample": 2, "correlation": "fft"}}.get(preset, {})
+            "cpu": {"crop_size": 32, "pad": 16, "downsample": 2, "correlation": "fft"},
+            "default": {"correlation": "fft"}}[preset]
     return TransporterConfig(backbone=backbone, resnet=resnet, two_stream=ts,
                              image_shape=tuple(image_shape),
                              correlation_precision=presets.correlation_precision(), **crop)
