@@ -412,7 +412,7 @@ def main(argv=None):
                         "push-transitions, batch)")
     p.add_argument("--correlations", default="preset",
                    help="--what train: BC transport correlations (TransporterConfig.correlation: "
-                        "preset (the preset's own: conv for default, fft for cpu), conv, fft)")
+                        "preset (the preset's own: fft, conv for small), conv, fft)")
     p.add_argument("--push-share", type=float, default=None,
                    help="--what train: share of push transitions in sampled batches assumed "
                         "for push-maps=push-transitions (default 0.56, measured)")

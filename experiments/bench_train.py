@@ -79,7 +79,7 @@ H100_SHARE = {"hclm:batch": 0.29, "hclm:push-transitions": 0.077,
               "bc-two-stream:conv": 0.048, "bc-two-stream:fft": 0.090}
 
 
-def default_share(algorithm: str, mode: str | None = None) -> float:
+def default_share(algorithm: str, mode: str) -> float:
     """The measured share of the peak (``H100_SHARE``) for a row: ``algorithm`` "hclm" with its
     ``push_maps`` mode, or "bc-transporter" / "bc-two-stream" with its transport correlation
     ("conv" or "fft")."""
@@ -497,9 +497,10 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float | None = None,
         push_maps=(None,), push_share: float = PUSH_SHARE,
         record=None, profile=None, act_chunks=None, correlations=(None,)) -> list[dict]:
-    """Bench rows for every (algorithm, preset[, online-rotations mode, push-maps mode: None is
-    the preset's own; BC: correlation, None the preset's]); see the module doc. ``profile``: a directory for a Perfetto trace of
-    two more updates of each row (``--iters`` > 0), one subdirectory per row."""
+    """Bench rows for every (algorithm, preset[, HCLM: online-rotations mode and push-maps mode;
+    BC: correlation; None is the preset's own]); see the module doc. ``profile``: a directory
+    for a Perfetto trace of two more updates of each row (``--iters`` > 0), one subdirectory
+    per row."""
     assumptions = {"share": share, "peak_tflops": peak_tflops, "env_steps_per_s": env_steps_per_s}
     device = runtime.device_description()
     print(f"device: {device}")
@@ -514,16 +515,16 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
         for alg in algorithms:
             modes = ([(r, m) for r in online_rotations for m in push_maps] if alg == "hclm"
                      else [("-", c) for c in correlations])
-            for mode, maps in modes:
-                label = (f"corr:{maps or 'preset'}" if alg != "hclm"
-                         else f"{mode}:{(maps or 'preset').split('-')[0]}")
+            for mode, variant in modes:  # variant: HCLM's push-maps mode, BC's correlation
+                label = (f"corr:{variant or 'preset'}" if alg != "hclm"
+                         else f"{mode}:{(variant or 'preset').split('-')[0]}")
                 try:
                     if alg == "hclm":
-                        row = bench_hclm(preset, mode, iters, assumptions, maps, push_share,
+                        row = bench_hclm(preset, mode, iters, assumptions, variant, push_share,
                                          profile, act_chunks)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
-                                       profile, correlation=maps)
+                                       profile, correlation=variant)
                 except Exception as e:  # noqa: BLE001  (report, e.g. out of memory, and go on)
                     msg = _error_message(e)
                     row = {"what": "train", "algorithm": alg, "preset": preset, "error": msg}
