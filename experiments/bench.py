@@ -409,13 +409,17 @@ def main(argv=None):
     p.add_argument("--push-maps", default="preset",
                    help="--what train: HCLM push-map modes (HRLConfig.push_maps: preset (each "
                         "preset's own: batch for every preset), "
-                        "push-transitions, batch)")
+                        "push-transitions, batch, needed)")
     p.add_argument("--correlations", default="preset",
                    help="--what train: BC transport correlations (TransporterConfig.correlation: "
                         "preset (the preset's own: fft, conv for small), conv, fft)")
     p.add_argument("--push-share", type=float, default=None,
                    help="--what train: share of push transitions in sampled batches assumed "
-                        "for push-maps=push-transitions (default 0.56, measured)")
+                        "for push-maps=push-transitions and needed (default 0.56, measured)")
+    p.add_argument("--bootstrap-share", type=float, default=None,
+                   help="--what train: share of sampled transitions that are bootstrapping "
+                        "pushes (r > 0, not done), assumed for push-maps=needed (default 0.25, "
+                        "measured in TSUS's first stage at the cpu preset)")
     p.add_argument("--h100-share", type=float, default=None,
                    help="--what train: share of the H100 bf16 peak assumed for every row (default: "
                         "each update's share measured on one H200: HCLM 0.29 with push maps "
@@ -455,7 +459,8 @@ def main(argv=None):
             algs = bt.parse_list(args.algorithms, bt.ALGORITHMS, "--algorithms")
             modes = bt.parse_list(args.online_rotations, ("touched", "all"), "--online-rotations")
             maps = [None if m == "preset" else m for m in bt.parse_list(
-                args.push_maps, ("preset", "push-transitions", "batch"), "--push-maps")]
+                args.push_maps, ("preset", "push-transitions", "batch", "needed"),
+                "--push-maps")]
             chunks = bt.parse_chunks(args.act_chunks)
             corrs = [None if c == "preset" else c for c in bt.parse_list(
                 args.correlations, ("preset", "conv", "fft"), "--correlations")]
@@ -464,16 +469,19 @@ def main(argv=None):
         share = args.h100_share
         rate = args.env_steps_per_s
         push_share = bt.PUSH_SHARE if args.push_share is None else args.push_share
+        boot_share = bt.BOOTSTRAP_SHARE if args.bootstrap_share is None else args.bootstrap_share
         if ((share is not None and not 0 < share <= 1) or (rate is not None and rate <= 0)
-                or args.iters < 0 or not 0 <= push_share <= 1):
-            p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --env-steps-per-s "
-                    "> 0 and --iters >= 0")
+                or args.iters < 0 or not 0 <= push_share <= 1
+                or not 0 <= boot_share <= push_share):
+            p.error("--h100-share must be in (0, 1], --push-share in [0, 1], --bootstrap-share "
+                    "in [0, --push-share], --env-steps-per-s > 0 and --iters >= 0")
         if args.profile is not None and args.iters == 0:
             p.error("--profile traces timed updates: give --iters > 0")
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
-               profile=args.profile, act_chunks=chunks, correlations=corrs)
+               profile=args.profile, act_chunks=chunks, correlations=corrs,
+               bootstrap_share=boot_share)
         return
     if args.what == "devices":
         import jax

@@ -57,6 +57,7 @@ import numpy as np
 
 from hclm_jax import runtime, workspace
 from hclm_jax.algorithms import hrl
+from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH
 from hclm_jax.networks import dlan
 from hclm_jax.training import bc_policy, bc_train, bc_update, hrl_train
 
@@ -77,13 +78,19 @@ H100_PEAK_TFLOPS = 790.0  # dense bf16 matmul measured on one H100 (issue 12)
 H100_SHARE = {"hclm:batch": 0.29, "hclm:push-transitions": 0.077,
               "bc-transporter:conv": 0.046, "bc-transporter:fft": 0.185,
               "bc-two-stream:conv": 0.048, "bc-two-stream:fft": 0.090}
+# Not yet measured on a GPU: the share assumed for them is that of the named measured row.
+# HCLM push_maps="needed" (session 26) runs the same batched kernels as "batch", 4 rows per pass
+# instead of 8, behind lax.cond branches: assumed 0.29 until a GPU times it.
+ASSUMED_SHARE = {"hclm:needed": "hclm:batch"}
 
 
 def default_share(algorithm: str, mode: str) -> float:
-    """The measured share of the peak (``H100_SHARE``) for a row: ``algorithm`` "hclm" with its
-    ``push_maps`` mode, or "bc-transporter" / "bc-two-stream" with its transport correlation
-    ("conv" or "fft")."""
-    return H100_SHARE[f"{algorithm}:{mode}"]
+    """The share of the peak for a row: ``algorithm`` "hclm" with its ``push_maps`` mode, or
+    "bc-transporter" / "bc-two-stream" with its transport correlation ("conv" or "fft"); the
+    measured ``H100_SHARE``, or for a row in ``ASSUMED_SHARE`` the measured share of the row
+    it names."""
+    key = f"{algorithm}:{mode}"
+    return H100_SHARE[ASSUMED_SHARE.get(key, key)]
 # ``--what env`` alone on one H200 (2026-12-16, ../shared/gpu/h200-2026-12-16-bench_env.jsonl:
 # 12 blocks, heightmap included): batch -> (s per batched primitive = batch / primitives_per_s,
 # s per batched reset = reset_run_s). The policy-loop rate that lease measured, 26.8 world-steps/s
@@ -99,6 +106,14 @@ BC_EPISODE_LENGTH = 1.5  # ours: clean-task episodes (block-insertion 1, place-r
 # Share of push transitions in the sampled batches (``train/push_fraction``: 0.56-0.58 in every
 # epoch of session 14's cpu-preset HCLM run on cluttered-place-red-in-green, /work/runs14/cprg-hclm).
 PUSH_SHARE = 0.56
+# Share of sampled transitions that are pushes whose SEQ target bootstraps (r_t > 0, not done):
+# the rows whose target push maps push_maps="needed" computes. ``train/tsus_gate_mean`` less
+# (1 - ``train/push_fraction``) in TSUS's stage one, where the gate is 1 for pick&place and
+# for successful pushes only: 0.249 (session 19) and 0.235 (sessions 23 and 25) in epoch 1 of
+# the cpu-preset runs on cluttered-place-red-in-green (docs/result-files/session19,
+# session23, session25). Later epochs are not known (logged as ``train/bootstrap_push_fraction``
+# from session 26 on); ours 0.25.
+BOOTSTRAP_SHARE = 0.25
 # Ours: share of world-steps that execute a greedy push, the rest picking and placing
 # (``HRLConfig.act_chunk``'s acting). Training draws the high level at random (epsilon 1), so
 # about half push (fewer need push maps: exploring pushes need none); greedy validation pushed
@@ -266,7 +281,10 @@ def acting_gflops(dlan_config=None, option_config=None) -> dict:
 
 def computed_share(worlds: int, chunk: int, share: float) -> float:
     """Expected share of ``worlds`` that ``hrl.map_needed`` computes when each world needs the
-    network with probability ``share``: E[ceil(n / chunk)] * chunk / worlds, n ~ Binomial."""
+    network with probability ``share``: E[ceil(n / chunk)] * chunk / worlds, n ~ Binomial
+    (a chunk of at least ``worlds`` is one pass over every world, or none). Also the rows of
+    ``hrl.run_needed``'s passes."""
+    chunk = min(chunk, worlds)
     n = np.arange(worlds + 1)
     pmf = np.array([math.comb(worlds, int(k)) for k in n], float) * share**n * (
         1.0 - share)**(worlds - n)
@@ -411,6 +429,41 @@ def _hrl_batch(tc: hrl.HRLTrainConfig, b: int) -> hrl.HRLBatch:
                         obs_t=obs(), weights=jnp.ones((b,), jnp.float32))
 
 
+def _mixed_hrl_batches(tc: hrl.HRLTrainConfig, b: int, n: int, push_share: float,
+                       bootstrap_share: float) -> list[hrl.HRLBatch]:
+    """``n`` batches like ``_hrl_batch`` whose rows are pushes with probability ``push_share``
+    and, of those, bootstrapping ones (r_t 0.75, else 0) with probability ``bootstrap_share /
+    push_share``, the rest pick&place (seed 0): the batches the ``push_maps="needed"`` update is
+    timed on, since its work depends on them."""
+    base = _hrl_batch(tc, b)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(n):
+        push = rng.random(b) < push_share
+        boots = push & (rng.random(b) < bootstrap_share / max(push_share, 1e-9))
+        out.append(base.replace(
+            a_high=jnp.asarray(np.where(push, HIGH_LEVEL_PUSH, HIGH_LEVEL_PICK_PLACE), jnp.int32),
+            r_t=jnp.asarray(np.where(boots, 0.75, 0.0), jnp.float32)))
+    return out
+
+
+def needed_row_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
+    """XLA's GFLOP of one row of each pass that ``push_maps="needed"`` may skip, on ``obs``
+    [1, H, W, 6]: the online push maps of o_tm1 forward and backward (``hrl.online_outputs``)
+    and the target network's K push maps of o_t forward."""
+    k = jnp.zeros((1,), jnp.int32)
+
+    def cost(fn):
+        compiled, _, _ = _compile(jax.jit(jax.value_and_grad(fn)), state.params,
+                                  state.target_params, state.batch_stats, obs)
+        return xla_analysis(compiled)["gflop"]
+
+    online = cost(lambda p, t, s, x: jnp.sum(hrl.online_outputs(p, s, x, k, tc)[0]))
+    target = cost(lambda p, t, s, x: jnp.sum(jax.lax.stop_gradient(
+        hrl._apply(t, s, x, tc).q_push)))
+    return {"gflop_online_maps_row": online, "gflop_target_maps_row": target}
+
+
 def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
     """XLA's GFLOP of one transition's network work in the update, forward and backward of the
     online part: a push transition's (``hrl.push_transition_outputs``) and a pick&place
@@ -432,14 +485,19 @@ def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
 
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
                push_maps: str | None = None, push_share: float = PUSH_SHARE,
-               profile=None, act_chunks=None) -> dict:
+               profile=None, act_chunks=None, bootstrap_share: float = BOOTSTRAP_SHARE) -> dict:
     """One HCLM row. With ``push_maps="push-transitions"`` the update runs its transitions in
     turn (``jax.lax.map``, a ``lax.cond`` each), whose FLOPs XLA's analysis of the compiled
     program does not weigh by how often each branch runs; the row's ``gflop`` is then the
     expected cost at ``push_share`` push transitions: the every-transition-maps update's FLOPs
     (``push_maps="batch"``, compiled for the analysis) less ``batch * (1 - push_share)`` times
-    the difference of ``transition_gflops``' two paths. Memory, compile time and updates/s are
-    the real update's. ``push_maps`` None: the preset's own (``HRLConfig.push_maps``)."""
+    the difference of ``transition_gflops``' two paths. With ``push_maps="needed"`` (lax.cond
+    passes of ``update_chunk`` rows) it is the every-transition-maps update's FLOPs less the
+    rows its passes skip in expectation (``computed_share`` at ``push_share`` for the online
+    maps, ``bootstrap_share`` for the target maps) times ``needed_row_gflops``, and updates/s
+    are timed on 8 batches drawn at those shares (``_mixed_hrl_batches``). Memory, compile
+    time and updates/s are the real update's. ``push_maps`` None: the preset's own
+    (``HRLConfig.push_maps``)."""
     config = hrl_train.preset_config(preset)
     config = hrl_train.with_hrl(config, online_rotations=online_rotations,
                                 push_maps=push_maps or config.hrl.push_maps)
@@ -466,10 +524,28 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
         row.update(transition_gflops(tc, state, example), push_share=push_share)
         row["gflop"] = row["gflop_every_transition_maps"] - b * (1.0 - push_share) * (
             row["gflop_push_transition"] - row["gflop_pick_place_transition"])
+    batches = [batch]
+    if push_maps == "needed":
+        c = hc.update_chunk
+        row.update(push_share=push_share, bootstrap_share=bootstrap_share, update_chunk=c,
+                   online_rows_computed=b * computed_share(b, c, push_share),
+                   target_rows_computed=b * computed_share(b, c, bootstrap_share))
+        batches = _mixed_hrl_batches(tc, b, 8, push_share, bootstrap_share)
+        if flops_counted():
+            every = hrl_train.static_train_config(hrl_train.with_hrl(config, push_maps="batch"))
+            every_update = jax.jit(functools.partial(hrl.update_step, config=every))
+            row["gflop_every_transition_maps"] = xla_analysis(
+                _compile(every_update, state, batch, epoch)[0])["gflop"]
+            row["gflop_xla_as_compiled"] = row["gflop"]
+            row.update(needed_row_gflops(tc, state, example))
+            row["gflop"] = (row["gflop_every_transition_maps"]
+                            - (b - row["online_rows_computed"]) * row["gflop_online_maps_row"]
+                            - (b - row["target_rows_computed"]) * row["gflop_target_maps_row"])
     if iters > 0:
         real = hrl.init_train_state(jax.random.key(1), tc, example)
-        row["updates_per_s"] = _timed(compiled, lambda out: (real if out is None else out[0],
-                                                             batch, epoch), iters,
+        turn = iter(range(1 << 62))
+        row["updates_per_s"] = _timed(compiled, lambda out: (
+            real if out is None else out[0], batches[next(turn) % len(batches)], epoch), iters,
                                       _profile_dir(profile, "hclm", preset, online_rotations,
                                                    push_maps))
     option = bc_train.preset_config(preset, method="two-stream").network  # HCLM's option
@@ -496,7 +572,8 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
 def run(presets, algorithms, online_rotations, iters: int, out, *, share: float | None = None,
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float | None = None,
         push_maps=(None,), push_share: float = PUSH_SHARE,
-        record=None, profile=None, act_chunks=None, correlations=(None,)) -> list[dict]:
+        record=None, profile=None, act_chunks=None, correlations=(None,),
+        bootstrap_share: float = BOOTSTRAP_SHARE) -> list[dict]:
     """Bench rows for every (algorithm, preset[, HCLM: online-rotations mode and push-maps mode;
     BC: correlation; None is the preset's own]); see the module doc. ``profile``: a directory
     for a Perfetto trace of two more updates of each row (``--iters`` > 0), one subdirectory
@@ -521,7 +598,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                 try:
                     if alg == "hclm":
                         row = bench_hclm(preset, mode, iters, assumptions, variant, push_share,
-                                         profile, act_chunks)
+                                         profile, act_chunks, bootstrap_share)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
                                        profile, correlation=variant)
@@ -546,7 +623,8 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                     "episode_length_hclm": EPISODE_LENGTH,
                     "gpu_env_batch_s": {str(k): v for k, v in GPU_ENV_BATCH_S.items()},
                     "gpu_env_slowdown": GPU_ENV_SLOWDOWN,
-                    "episode_length_bc": BC_EPISODE_LENGTH, "push_share": push_share})
+                    "episode_length_bc": BC_EPISODE_LENGTH, "push_share": push_share,
+                    "bootstrap_share": bootstrap_share})
                 rows.append(row)
                 if record is not None:
                     record(out, row)

@@ -1,9 +1,12 @@
 """``experiments.bench --what train``: XLA's cost and memory analysis of the updates."""
 import json
 
+import numpy as np
 import pytest
 
 from experiments import bench, bench_train
+from hclm_jax.algorithms.hrl_config import HIGH_LEVEL_PUSH
+from hclm_jax.training import hrl_train
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +81,35 @@ def test_push_transitions_cost_their_expected_share(hclm_rows):
         saving = row["batch"] * (1 - row["push_share"]) * (push - high)
         assert row["gflop"] == pytest.approx(row["gflop_every_transition_maps"] - saving)
         assert 0 < row["gflop"] < row["gflop_every_transition_maps"]
+
+
+def test_needed_push_maps_cost_the_rows_their_passes_compute(hclm_rows):
+    """``push_maps="needed"``: the every-transition-maps FLOPs less the expected rows its
+    online and target passes skip, timed on mixed batches, projected at the share assumed
+    from the batched update's."""
+    touched = hclm_rows[0]
+    (row,) = bench_train.run(["small"], ["hclm"], ["touched"], iters=0, out=None,
+                             push_maps=["needed"], push_share=0.5, bootstrap_share=0.25)
+    assert "error" not in row and row["push_maps"] == "needed"
+    b, c = row["batch"], row["update_chunk"]
+    assert (b, c) == (2, 4)  # the small preset's batch of 2: one pass of every row, or none
+    assert row["online_rows_computed"] == pytest.approx(b * (1 - 0.5 ** 2))
+    assert row["target_rows_computed"] == pytest.approx(b * (1 - 0.75 ** 2))
+    assert row["gflop_every_transition_maps"] == pytest.approx(touched["gflop"], rel=1e-6)
+    skipped = ((b - row["online_rows_computed"]) * row["gflop_online_maps_row"]
+               + (b - row["target_rows_computed"]) * row["gflop_target_maps_row"])
+    assert row["gflop"] == pytest.approx(row["gflop_every_transition_maps"] - skipped)
+    assert 0 < row["gflop_online_maps_row"] and 0 < row["gflop_target_maps_row"]
+    assert 0 < row["gflop"] < row["gflop_every_transition_maps"]
+    assert row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:batch"]
+    # the batches its update is timed on (--iters > 0) hold pushes and bootstrapping pushes at
+    # about the shares asked for
+    tc = hrl_train.static_train_config(hrl_train.preset_config("small"))
+    batches = bench_train._mixed_hrl_batches(tc, 50, 8, 0.5, 0.25)
+    push = np.concatenate([np.asarray(x.a_high) == HIGH_LEVEL_PUSH for x in batches])
+    boots = np.concatenate([np.asarray(x.r_t) > 0 for x in batches])
+    assert not (boots & ~push).any()
+    assert abs(push.mean() - 0.5) < 0.06 and abs(boots.mean() - 0.25) < 0.05
 
 
 def test_bad_lists_are_refused(capsys):

@@ -98,6 +98,7 @@ def test_config_checks():
     assert hrl_train.with_hrl(cfg, epochs=7).checkpoint_config() == cfg.checkpoint_config()
     assert default.hrl.push_maps == cfg.hrl.push_maps == "batch"  # batch: faster on a GPU
     assert (hrl_train.with_hrl(cfg, push_maps="push-transitions").checkpoint_config()
+            == hrl_train.with_hrl(cfg, push_maps="needed", update_chunk=1).checkpoint_config()
             == cfg.checkpoint_config())
     with pytest.raises(ValueError, match="push_maps"):
         hrl_train.with_hrl(cfg, push_maps="some")

@@ -425,6 +425,24 @@ def test_touched_rotations_give_the_full_loss_gradient_and_priorities(state, los
     assert float(aux_t["loss_push"]) > 0
 
 
+def _same_loss_gradient_priorities(state, loss_grad, batch, config, reference):
+    """Assert that ``config``'s loss gradient and aux equal ``reference``'s on ``batch`` (both
+    losses non-zero, push-branch gradients too); returns ``config``'s aux."""
+    g, aux = loss_grad(state.params, state.target_params, state.batch_stats, batch,
+                       jnp.int32(3), config=config)
+    g_ref, aux_ref = loss_grad(state.params, state.target_params, state.batch_stats, batch,
+                               jnp.int32(3), config=reference)
+    assert _max_abs(g_ref) > 0 and _max_abs(_push_only(g_ref)) > 0
+    for a, b in zip(jax.tree_util.tree_leaves(g), jax.tree_util.tree_leaves(g_ref)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4,
+                                   atol=1e-6 * _max_abs(g_ref))
+    for key in ("priorities", "loss_push", "loss_high", "td_push", "td_high", "q_high", "gate"):
+        np.testing.assert_allclose(np.asarray(aux[key]), np.asarray(aux_ref[key]), rtol=1e-5,
+                                   atol=1e-6)
+    assert float(aux["loss_push"]) > 0 and float(aux["loss_high"]) > 0
+    return aux
+
+
 @pytest.mark.slow  # the lax.map update's compile, about 1.5 min; a non-default mode (CI time, session 24)
 def test_push_maps_of_push_transitions_only_give_the_batched_loss_gradient_and_priorities(
         state, loss_grad):
@@ -439,14 +457,42 @@ def test_push_maps_of_push_transitions_only_give_the_batched_loss_gradient_and_p
     batched = FULL  # compiled once for both tests (the module's jitted loss_grad)
     per_push = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl,
                                                                    push_maps="push-transitions"))
-    (g_p, aux_p) = loss_grad(state.params, state.target_params, state.batch_stats, batch,
-                             jnp.int32(3), config=per_push)
-    (g_b, aux_b) = loss_grad(state.params, state.target_params, state.batch_stats, batch,
-                             jnp.int32(3), config=batched)
-    assert _max_abs(g_b) > 0 and _max_abs(_push_only(g_b)) > 0
-    for a, b in zip(jax.tree_util.tree_leaves(g_p), jax.tree_util.tree_leaves(g_b)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6 * _max_abs(g_b))
-    for key in ("priorities", "loss_push", "loss_high", "td_push", "td_high", "q_high", "gate"):
-        np.testing.assert_allclose(np.asarray(aux_p[key]), np.asarray(aux_b[key]), rtol=1e-5, atol=1e-6)
-    assert float(aux_p["loss_push"]) > 0 and float(aux_p["loss_high"]) > 0
+    aux_p = _same_loss_gradient_priorities(state, loss_grad, batch, per_push, batched)
     np.testing.assert_array_equal(np.asarray(aux_p["has_maps"]), [False, True, False, True])
+
+
+def test_run_needed_computes_only_the_needed_chunks_and_differentiates():
+    """``hrl.run_needed``: needed rows first, a chunk with no needed row is not computed (its
+    rows stay 0), and the gradient is that of the rows computed."""
+    x = jnp.arange(1.0, 6.0)[:, None] * jnp.ones((5, 3))
+    need = jnp.array([False, True, False, False, True])
+
+    def total(scale):
+        out = hrl.run_needed(lambda a: scale * a ** 2, need, (x,), chunk=2)
+        return jnp.sum(out), out
+
+    (value, out), grad = jax.value_and_grad(total, has_aux=True)(jnp.float32(2.0))
+    # rows 1 and 4 (needed) form chunk one; rows 0 and 2 chunk two (skipped); row 3 chunk three
+    np.testing.assert_allclose(out[:, 0], [0.0, 8.0, 0.0, 0.0, 50.0])
+    np.testing.assert_allclose(float(grad), (4.0 + 25.0) * 3)
+    assert float(value) == pytest.approx(2.0 * (4.0 + 25.0) * 3)
+    one = hrl.run_needed(lambda a: a + 1.0, need, (x,), chunk=8)  # one pass: every row or none
+    np.testing.assert_allclose(one, x + 1.0)
+    none = hrl.run_needed(lambda a: a + 1.0, jnp.zeros(5, bool), (x,), chunk=2)
+    np.testing.assert_allclose(none, 0.0)
+
+
+def test_needed_push_maps_give_the_full_loss_gradient_and_priorities(state, loss_grad):
+    """``push_maps="needed"`` (online maps for push transitions, target maps for the pushes
+    that bootstrap, 2 rows per pass) equals every map of every transition in one pass, on a
+    batch that mixes a bootstrapping push, a failed push, a push that ends the episode and a
+    pick&place."""
+    base = make_batch(r_t=0.75)
+    batch = base.replace(a_high=jnp.array([1, 0, 0, 0], jnp.int32),
+                         r_t=jnp.array([1.0, 0.0, 0.75, 0.75], jnp.float32),
+                         done_t=jnp.array([False, False, True, False]),
+                         is_random_push=jnp.array([False, True, False, False]))
+    needed = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl, push_maps="needed",
+                                                                 update_chunk=2))
+    aux_n = _same_loss_gradient_priorities(state, loss_grad, batch, needed, FULL)
+    np.testing.assert_array_equal(np.asarray(aux_n["has_maps"]), [False, True, True, True])

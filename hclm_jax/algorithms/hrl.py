@@ -11,7 +11,9 @@ Module-level, pure and jittable (brax / purejaxrl style; bind the config with
   target pass runs all K rotations of o_t without gradient. With
   ``HRLConfig.push_maps="push-transitions"`` (fewer FLOPs, slower on a GPU; ``_network_outputs``)
   only push transitions get push maps, online and target; a pick&place transition runs the
-  high-level head alone.
+  high-level head alone. ``push_maps="needed"`` (``needed_outputs``) stays batched and computes
+  online maps for push transitions and target maps for bootstrapping ones, in chunks
+  (``run_needed``).
 - ``update_step(state, batch, epoch, config)``: one gradient step, the hard target update and
   new replay priorities (jitted, ``config`` static).
 - ``act(variables, key, obs, epsilon_high, epsilon_push, config)``: batched epsilon-greedy
@@ -246,6 +248,9 @@ def _network_outputs(params, target_params, batch_stats, batch: "HRLBatch",
     high-level head of both (its maps are zeros, which no term of its loss reads).
     """
     is_push = batch.a_high.astype(jnp.int32) == HIGH_LEVEL_PUSH
+    if config.hrl.push_maps == "needed":
+        return (*needed_outputs(params, target_params, batch_stats, batch, is_push, config),
+                is_push)
     if config.hrl.push_maps == "batch":
         return (*push_transition_outputs(params, target_params, batch_stats, batch.obs_tm1,
                                          batch.obs_t, batch.push_k, config),
@@ -274,6 +279,69 @@ def push_transition_outputs(params, target_params, batch_stats, obs_tm1: Array, 
     o_t, without gradient)."""
     t = jax.lax.stop_gradient(_apply(target_params, batch_stats, obs_t, config))
     return (*online_outputs(params, batch_stats, obs_tm1, push_k, config), t.q_push, t.q_high)
+
+
+def needed_outputs(params, target_params, batch_stats, batch: "HRLBatch", is_push: Array,
+                   config: HRLTrainConfig) -> tuple:
+    """``push_maps="needed"``: ``push_transition_outputs``' five outputs for the batch, each
+    push map computed only for the rows whose loss reads it (``run_needed``, ``update_chunk``
+    rows per pass): the online maps of o_tm1 (``online_outputs``) for the push transitions
+    ``is_push`` [B], the target network's K maps of o_t for the push transitions whose SEQ
+    target bootstraps (``q_targets.bootstrap_weight`` != 0). Both high-level heads run on every
+    row (``DLAN.q_high_only``). A map row never computed is 0: the push loss and TD error of a
+    pick&place row are masked by X(a) = 0, and a non-bootstrapping row multiplies its
+    max_a' Q_u(o_t, a') by 0."""
+    module = dlan.make_network(config.dlan)
+    chunk = config.hrl.update_chunk
+    q_high = module.apply({"params": params, **batch_stats}, batch.obs_tm1, method="q_high_only")
+
+    def online(obs, k):
+        q_push, _, q_max = online_outputs(params, batch_stats, obs, k, config)
+        return q_push, q_max
+
+    q_push, q_max = run_needed(online, is_push, (batch.obs_tm1, batch.push_k.astype(jnp.int32)),
+                               chunk)
+    boots = is_push & (q_targets.bootstrap_weight(batch.r_t, batch.done_t, config.hrl.gamma) != 0)
+    t_high = module.apply({"params": target_params, **batch_stats}, batch.obs_t,
+                          method="q_high_only")
+    t_push = run_needed(lambda obs: _apply(target_params, batch_stats, obs, config).q_push,
+                        boots, (batch.obs_t,), chunk)
+    return (q_push, q_high, q_max, jax.lax.stop_gradient(t_push), jax.lax.stop_gradient(t_high))
+
+
+def run_needed(fn: Callable, need: Array, args: tuple, chunk: int):
+    """``fn(*args)`` for the rows where ``need`` [B] is True, ``chunk`` rows per call, and
+    differentiable (unlike ``map_needed``'s data-dependent loop).
+
+    The needed rows go first (in row order); the ``ceil(B / chunk)`` chunks are unrolled, each
+    a ``lax.cond`` that calls ``fn`` only when one of its rows is needed, so a batch where few
+    rows need ``fn`` runs ``ceil(sum(need) / chunk)`` calls forward and backward.
+
+    Args, Returns: as ``map_needed`` (rows never computed are zeros).
+    """
+    b = need.shape[0]
+    zeros = lambda spec: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), spec)  # noqa: E731
+    if chunk >= b:
+        spec = jax.eval_shape(lambda a: fn(*a), args)
+        return jax.lax.cond(jnp.any(need), lambda: fn(*args), lambda: zeros(spec))
+    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
+    pad = -b % chunk
+    # Out-of-range row b pads the last chunk: read as row b - 1 (clipped), its result dropped.
+    order = jnp.concatenate([order, jnp.full((pad,), b, jnp.int32)])
+    need_sorted = jnp.concatenate([need[order[:b]], jnp.zeros((pad,), bool)])
+
+    def rows(idx):
+        idx = jnp.minimum(idx, b - 1)
+        return jax.tree.map(lambda a: a[idx], args)
+
+    spec = jax.eval_shape(lambda a: fn(*a), rows(order[:chunk]))
+    out = jax.tree.map(lambda x: jnp.zeros((b, *x.shape[1:]), x.dtype), spec)
+    for start in range(0, b + pad, chunk):
+        idx = order[start:start + chunk]
+        part = jax.lax.cond(jnp.any(need_sorted[start:start + chunk]),
+                            lambda idx=idx: fn(*rows(idx)), lambda: zeros(spec))
+        out = jax.tree.map(lambda o, r, idx=idx: o.at[idx].set(r, mode="drop"), out, part)
+    return out
 
 
 def high_level_outputs(params, target_params, batch_stats, obs_tm1: Array, obs_t: Array,
@@ -386,6 +454,11 @@ def update_step(state: HRLTrainState, batch: HRLBatch, epoch: Array, config: HRL
         "train/loss_high": aux["loss_high"],
         "train/grad_norm": optax.tree.norm(grads),
         "train/push_fraction": n_push / aux["is_push"].shape[0],
+        # rows whose target push maps enter the loss (push_maps="needed" computes only these)
+        "train/bootstrap_push_fraction": jnp.mean(
+            (aux["is_push"] & (q_targets.bootstrap_weight(batch.r_t, batch.done_t,
+                                                          config.hrl.gamma) != 0))
+            .astype(jnp.float32)),
         "train/tsus_gate_mean": jnp.mean(aux["gate"]),
         "train/abs_td_push": jnp.sum(jnp.abs(aux["td_push"])) / jnp.maximum(n_push, 1.0),
         "train/abs_td_high": jnp.mean(jnp.abs(aux["td_high"])),

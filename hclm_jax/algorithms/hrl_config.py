@@ -18,7 +18,7 @@ from hclm_jax.workspace import HIGH_LEVEL_PICK_PLACE, HIGH_LEVEL_PUSH, NUM_HIGH_
 
 HIGH_LEVEL_MODES = ("learned", "implicit-greedy", "alternating")  # ``HRLConfig.high_level``
 ONLINE_ROTATIONS = ("touched", "all")  # ``HRLConfig.online_rotations``
-PUSH_MAPS = ("push-transitions", "batch")  # ``HRLConfig.push_maps``
+PUSH_MAPS = ("push-transitions", "batch", "needed")  # ``HRLConfig.push_maps``
 
 SEQNormalisation = Literal["peak1", "paper"]
 SEQ_NORMALISATIONS = ("peak1", "paper")
@@ -227,7 +227,20 @@ class HRLConfig:
         default preset's update ran 4.89 updates/s against 11.3 with "batch" (the transitions in
         turn launch more, smaller kernels; docs/results.md session 22), hence "batch" for every
         preset. The logged ``train/q_push_max`` is then the mean over
-        the batch's push transitions.
+        the batch's push transitions. ``"needed"`` (ours, issue 12 item 2): batched like
+        ``"batch"`` but only the rows each pass's output enters: the online push maps of the
+        push transitions and the target push maps of the push transitions that bootstrap
+        (``q_targets.bootstrap_weight`` > 0: r_t > 0 and not done; every other row's
+        max_a' Q_u(o_t, a') is multiplied by 0), ``update_chunk`` rows per pass, the needed
+        rows first, a pass skipped when none of its rows is needed (``hrl.run_needed``); the
+        high-level heads run on every row. Same loss, gradient and priorities as ``"batch"``
+        (tests/test_hrl_update.py); the work depends on the batch (docs/design-notes.md
+        "Only the rows each pass needs").
+      update_chunk: rows per network pass of ``push_maps="needed"``, >= 1. Ours: 4, half the
+        ``default`` batch of 8: at the cpu-preset shares (0.56 push, 0.25 bootstrapping
+        pushes) the target pass of a batch of 8 then skips one of its two chunks 95 % of the
+        time, while each pass still holds 4 x 12 rotated images for the GPU. Not measured on
+        a GPU.
       act_chunk: how a batched decision runs its networks (``hrl_runtime.policy_step``). 0
         (default): DLAN's high level and every rotated push map, and the pick&place option, on
         every world, in one batched pass each (``hrl.act``), whatever each world then executes.
@@ -273,6 +286,7 @@ class HRLConfig:
     online_rotations: str = "touched"
     push_maps: str = "batch"
     act_chunk: int = 0
+    update_chunk: int = 4
     pick_place_failure_bootstrap: bool = False
 
     @property
@@ -299,7 +313,7 @@ class HRLConfig:
                      "pick_place_reward_weight"):
             check.real(self, name, 0, low_open=True)
         for name in ("epochs", "episodes_per_epoch", "validation_episodes", "test_episodes",
-                     "updates_per_step", "target_update_period"):
+                     "updates_per_step", "target_update_period", "update_chunk"):
             check.positive_int(self, name)
         check.non_negative_int(self, "act_chunk", note="worlds per pass; 0 = every world")
         check.real(self, "task_failure_reward", high=0)

@@ -136,13 +136,13 @@ class HCLMConfig:
     def checkpoint_config(self) -> dict:
         """What a checkpoint must agree with to be resumed: everything but the budget (epochs,
         validation/test episodes), the option's path, the progress bars and
-        ``hrl.push_maps`` and ``hrl.act_chunk`` (equal results either way). ``option_network``
+        ``hrl.push_maps``, ``hrl.update_chunk`` and ``hrl.act_chunk`` (equal results either way). ``option_network``
         is recorded only when it is not the default "transporter", so that runs written before
         the field existed resume, and ``config_from_checkpoint`` rebuilds the option's kind."""
         d = checkpoints.to_jsonable(self)
         for k in ("epochs", "validation_episodes", "test_episodes"):
             d["train"]["hrl"].pop(k)
-        for k in ("push_maps", "act_chunk"):  # how it computes, not what: either resumes
+        for k in ("push_maps", "act_chunk", "update_chunk"):  # how it computes, not what
             d["train"]["hrl"].pop(k)
         d.pop("pick_place_checkpoint")
         if self.option_network == "transporter":

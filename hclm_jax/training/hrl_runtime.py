@@ -220,7 +220,8 @@ def store_and_update(runtime: "_Runtime", n_updates: int, train_state: HRLTrainS
 
 
 _UPDATE_METRICS = ("train/loss", "train/loss_push", "train/loss_high", "train/grad_norm",
-                   "train/push_fraction", "train/tsus_gate_mean", "train/abs_td_push",
+                   "train/push_fraction", "train/bootstrap_push_fraction",
+                   "train/tsus_gate_mean", "train/abs_td_push",
                    "train/abs_td_high", "train/q_high_mean", "train/q_push_max")
 
 
