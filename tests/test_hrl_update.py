@@ -157,6 +157,8 @@ def test_target_network_hard_update_cadence(state):
         s, metrics, prio = hrl.update_step(s, batch, 0, CONFIG)
         snapshots.append(s)
         assert all(bool(jnp.isfinite(m)) for m in metrics.values())
+        # every row a rewarded, non-terminal push: every row's target maps enter its loss
+        assert float(metrics["train/bootstrap_push_fraction"]) == 1.0
     same = lambda a, b: all(bool(jnp.array_equal(x, y)) for x, y in  # noqa: E731
                             zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
     assert [int(x.step) for x in snapshots] == [1, 2, 3, 4, 5]
@@ -187,6 +189,7 @@ def test_learns_a_rewarded_push():
     for _ in range(60):
         s, metrics, prio = hrl.update_step(s, batch, 3, CONFIG)
         losses.append(float(metrics["train/loss"]))
+    assert float(metrics["train/bootstrap_push_fraction"]) == 0.0  # terminal: no bootstrap
     out = jax.jit(dlan.DLAN(TINY).apply)(s.variables, batch.obs_tm1)
     assert losses[-1] < 0.01 and losses[-1] < 0.05 * losses[0], (losses[0], losses[-1])
     target, mask = q_targets.seq_target(jnp.int32(k), jnp.int32(u), jnp.int32(v), jnp.float32(1.0),

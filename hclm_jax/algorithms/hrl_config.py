@@ -238,9 +238,9 @@ class HRLConfig:
         "Only the rows each pass needs").
       update_chunk: rows per network pass of ``push_maps="needed"``, >= 1. Ours: 4, half the
         ``default`` batch of 8: at the cpu-preset shares (0.56 push, 0.25 bootstrapping
-        pushes) the target pass of a batch of 8 then skips one of its two chunks 95 % of the
-        time, while each pass still holds 4 x 12 rotated images for the GPU. Not measured on
-        a GPU.
+        pushes) the target pass of a batch of 8 then skips at least one of its two chunks 97 %
+        of the time and the online pass 50 %, while each pass still holds 4 x 12 rotated
+        images for the GPU. Not yet timed on a GPU.
       act_chunk: how a batched decision runs its networks (``hrl_runtime.policy_step``). 0
         (default): DLAN's high level and every rotated push map, and the pick&place option, on
         every world, in one batched pass each (``hrl.act``), whatever each world then executes.
