@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 import time
 from pathlib import Path
@@ -483,6 +484,14 @@ def transition_gflops(tc: hrl.HRLTrainConfig, state, obs: jax.Array) -> dict:
     return {"gflop_push_transition": push, "gflop_pick_place_transition": high}
 
 
+def _every_maps_gflop(config, state, batch, epoch) -> float:
+    """XLA's GFLOP of ``config``'s update with ``push_maps="batch"`` (every transition's maps):
+    the reference the push-transitions and needed rows subtract their savings from."""
+    every = hrl_train.static_train_config(hrl_train.with_hrl(config, push_maps="batch"))
+    every_update = jax.jit(functools.partial(hrl.update_step, config=every))
+    return xla_analysis(_compile(every_update, state, batch, epoch)[0])["gflop"]
+
+
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
                push_maps: str | None = None, push_share: float = PUSH_SHARE,
                profile=None, act_chunks=None, bootstrap_share: float = BOOTSTRAP_SHARE) -> dict:
@@ -516,10 +525,7 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
            "n_rotations": tc.dlan.n_rotations, "image_shape": list(tc.dlan.image_shape),
            **xla_analysis(compiled), "lower_s": lower_s, "compile_s": compile_s}
     if push_maps == "push-transitions" and flops_counted():
-        every = hrl_train.static_train_config(hrl_train.with_hrl(config, push_maps="batch"))
-        every_update = jax.jit(functools.partial(hrl.update_step, config=every))
-        row["gflop_every_transition_maps"] = xla_analysis(
-            _compile(every_update, state, batch, epoch)[0])["gflop"]
+        row["gflop_every_transition_maps"] = _every_maps_gflop(config, state, batch, epoch)
         row["gflop_xla_as_compiled"] = row["gflop"]
         row.update(transition_gflops(tc, state, example), push_share=push_share)
         row["gflop"] = row["gflop_every_transition_maps"] - b * (1.0 - push_share) * (
@@ -532,10 +538,7 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
                    target_rows_computed=b * computed_share(b, c, bootstrap_share))
         batches = _mixed_hrl_batches(tc, b, 8, push_share, bootstrap_share)
         if flops_counted():
-            every = hrl_train.static_train_config(hrl_train.with_hrl(config, push_maps="batch"))
-            every_update = jax.jit(functools.partial(hrl.update_step, config=every))
-            row["gflop_every_transition_maps"] = xla_analysis(
-                _compile(every_update, state, batch, epoch)[0])["gflop"]
+            row["gflop_every_transition_maps"] = _every_maps_gflop(config, state, batch, epoch)
             row["gflop_xla_as_compiled"] = row["gflop"]
             row.update(needed_row_gflops(tc, state, example))
             row["gflop"] = (row["gflop_every_transition_maps"]
@@ -543,9 +546,9 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
                             - (b - row["target_rows_computed"]) * row["gflop_target_maps_row"])
     if iters > 0:
         real = hrl.init_train_state(jax.random.key(1), tc, example)
-        turn = iter(range(1 << 62))
+        turns = itertools.cycle(batches)
         row["updates_per_s"] = _timed(compiled, lambda out: (
-            real if out is None else out[0], batches[next(turn) % len(batches)], epoch), iters,
+            real if out is None else out[0], next(turns), epoch), iters,
                                       _profile_dir(profile, "hclm", preset, online_rotations,
                                                    push_maps))
     option = bc_train.preset_config(preset, method="two-stream").network  # HCLM's option

@@ -319,24 +319,13 @@ def run_needed(fn: Callable, need: Array, args: tuple, chunk: int):
 
     Args, Returns: as ``map_needed`` (rows never computed are zeros).
     """
-    b = need.shape[0]
+    if chunk >= need.shape[0]:  # map_needed's one lax.cond, which differentiates
+        return map_needed(fn, need, args, chunk)
     zeros = lambda spec: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), spec)  # noqa: E731
-    if chunk >= b:
-        spec = jax.eval_shape(lambda a: fn(*a), args)
-        return jax.lax.cond(jnp.any(need), lambda: fn(*args), lambda: zeros(spec))
-    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
-    pad = -b % chunk
-    # Out-of-range row b pads the last chunk: read as row b - 1 (clipped), its result dropped.
-    order = jnp.concatenate([order, jnp.full((pad,), b, jnp.int32)])
-    need_sorted = jnp.concatenate([need[order[:b]], jnp.zeros((pad,), bool)])
-
-    def rows(idx):
-        idx = jnp.minimum(idx, b - 1)
-        return jax.tree.map(lambda a: a[idx], args)
-
-    spec = jax.eval_shape(lambda a: fn(*a), rows(order[:chunk]))
-    out = jax.tree.map(lambda x: jnp.zeros((b, *x.shape[1:]), x.dtype), spec)
-    for start in range(0, b + pad, chunk):
+    order, rows, out = _needed_first(fn, need, args, chunk)
+    need_sorted = jnp.concatenate([need, jnp.zeros((1,), bool)])[order]  # padding: not needed
+    spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), out)
+    for start in range(0, order.shape[0], chunk):
         idx = order[start:start + chunk]
         part = jax.lax.cond(jnp.any(need_sorted[start:start + chunk]),
                             lambda idx=idx: fn(*rows(idx)), lambda: zeros(spec))
@@ -550,10 +539,24 @@ def map_needed(fn: Callable, need: Array, args: tuple, chunk: int):
         zeros = lambda: jax.tree.map(  # noqa: E731
             lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(lambda a: fn(*a), args))
         return jax.lax.cond(jnp.any(need), lambda: fn(*args), zeros)
-    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
-    # Out-of-range row b pads the last chunk: read as row b - 1 (clipped), its result dropped.
-    order = jnp.concatenate([order, jnp.full((-b % chunk,), b, jnp.int32)])
+    order, rows, out = _needed_first(fn, need, args, chunk)
     n_calls = (jnp.sum(need, dtype=jnp.int32) + chunk - 1) // chunk
+
+    def body(i, out):
+        idx = jax.lax.dynamic_slice_in_dim(order, i * chunk, chunk)
+        return jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, fn(*rows(idx)))
+
+    return jax.lax.fori_loop(0, n_calls, body, out)
+
+
+def _needed_first(fn: Callable, need: Array, args: tuple, chunk: int):
+    """What ``map_needed`` and ``run_needed`` share: (order [ceil(B / chunk) * chunk] int32, the
+    needed rows first in row order, padded with the out-of-range row B; ``rows(idx)``, the
+    ``args`` rows ``idx`` with B read as B - 1, whose result the scatter drops; the [B, ...]
+    zeros of ``fn``'s outputs)."""
+    b = need.shape[0]
+    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
+    order = jnp.concatenate([order, jnp.full((-b % chunk,), b, jnp.int32)])
 
     def rows(idx):
         idx = jnp.minimum(idx, b - 1)
@@ -561,12 +564,7 @@ def map_needed(fn: Callable, need: Array, args: tuple, chunk: int):
 
     spec = jax.eval_shape(lambda a: fn(*a), rows(order[:chunk]))
     out = jax.tree.map(lambda x: jnp.zeros((b, *x.shape[1:]), x.dtype), spec)
-
-    def body(i, out):
-        idx = jax.lax.dynamic_slice_in_dim(order, i * chunk, chunk)
-        return jax.tree.map(lambda o, r: o.at[idx].set(r, mode="drop"), out, fn(*rows(idx)))
-
-    return jax.lax.fori_loop(0, n_calls, body, out)
+    return order, rows, out
 
 
 def _per_world_keys(key: Array, b: int) -> tuple[Array, Array]:
