@@ -166,7 +166,7 @@ def _n_additional(d: dict):
 def collect_runs(roots) -> list[dict]:
     """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
     "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip",
-    "n_additional", "layout"} of every results/evaluate JSON found (evaluations of BC options and of
+    "n_additional", "layout"; training runs also "epochs", "planned_epochs"} of every results/evaluate JSON found (evaluations of BC options and of
     HCLM runs, ``experiments.evaluate``)."""
     out = []
     for root in roots:
@@ -184,6 +184,7 @@ def collect_runs(roots) -> list[dict]:
                             "wall_s": d.get("wall_time_s"), "path": str(path),
                             "option": d.get("pick_place_option"),
                             "stopped_by_time_budget": d.get("stopped_by_time_budget"),
+                            "epochs": d.get("epochs"), "planned_epochs": _planned_epochs(d),
                             "n_additional": _n_additional(d), "layout": _layout(d),
                             **_seeds(d), **_labels(d)})
                 if d.get("pick_place_only_success_rate") is not None:
@@ -202,6 +203,22 @@ def collect_runs(roots) -> list[dict]:
                             "n_additional": _n_additional(d), "layout": _layout(d),
                             **_labels(d)})
     return out
+
+
+def _planned_epochs(d: dict):
+    """The epochs an HRL run's config planned (``train.hrl.epochs``), or None (BC runs)."""
+    return (((d.get("config") or {}).get("train") or {}).get("hrl") or {}).get("epochs")
+
+
+def _epochs(r) -> str:
+    """"E epochs, " (or "E of P epochs, " for a run its time budget cut) for an HRL run's
+    table cell, so that rows trained for different lengths are told apart; "" if unknown."""
+    if r.get("epochs") is None:
+        return ""
+    planned = r.get("planned_epochs")
+    if planned is not None and planned != r["epochs"]:
+        return f"{r['epochs']} of {planned} epochs, "
+    return f"{r['epochs']} epochs, "
 
 
 def _pick_place_only(d: dict, path: Path) -> dict:
@@ -322,8 +339,9 @@ def table_ablations(runs, paper_scale: bool = True) -> list[str]:
             if not mine:
                 lines.append(f"{head} - | |")
             for r in mine:
-                where = (f"{r['episodes']}, {r['device']}, `{r['path']}`" if g is not None else
-                         f"{r['task']}{_scene(r)}, {r['episodes']}, {r['device']}, `{r['path']}`")
+                where = (f"{r['episodes']}, {_epochs(r)}{r['device']}, `{r['path']}`"
+                         if g is not None else f"{r['task']}{_scene(r)}, {r['episodes']}, "
+                         f"{_epochs(r)}{r['device']}, `{r['path']}`")
                 lines.append(f"{head} {_success(r)} / {_num(r['length'])} | {where} |")
     return lines
 

@@ -193,15 +193,18 @@ def test_report_prints_mean_and_std_of_a_several_seed_bc_run(tmp_path):
 def test_report_ablation_table_below_paper_scale(tmp_path):
     """Paper Table IV at CPU scale: HCLM and its ablations of one task and label group in a
     table of their own, the paper's numbers beside for reference, dashes where not run; no
-    CPU row in the paper-scale ablation table."""
+    CPU row in the paper-scale ablation table; each row says how many epochs trained (of how
+    many planned, when a time budget cut it)."""
     runs = tmp_path / "runs"
     labels = {"preset": "cpu", "scale": "cpu", "clip_weights_used": False,
               "pick_place_option": "bc two-stream x (step 500)", "device": "cpu",
               "task": "cluttered-place-red-in-green", "test_episodes": 100}
+    trained = {"hclm": {"epochs": 2, "config": {"train": {"hrl": {"epochs": 6}}}},
+               "hclm-no-seq": {"epochs": 2, "config": {"train": {"hrl": {"epochs": 2}}}}}
     for method, rate, length in (("hclm", 0.6, 6.5), ("hclm-no-seq", 0.45, 7.25)):
         _write(runs / method / "results.json",
                {"method": method, "test_success_rate": rate,
-                "test_mean_episode_length": length, **labels})
+                "test_mean_episode_length": length, **labels, **trained[method]})
     out = tmp_path / "report.md"
     assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
     text = out.read_text()
@@ -211,6 +214,6 @@ def test_report_ablation_table_below_paper_scale(tmp_path):
     rows = [l for l in part.splitlines() if l.startswith("| cluttered-place-red-in-green")]
     head = "| cluttered-place-red-in-green | cpu, option bc, CLIP no |"
     assert rows[0] == f"{head} HCLM with original Transporter | 71 / 12.87 | - | |"
-    assert f"{head} HCLM w/o SEQ | 79 / 11.98 | 45 / 7.25 | 100, cpu, `{runs / 'hclm-no-seq' / 'results.json'}` |" in rows
-    assert f"{head} HCLM | 87 / 10.95 | 60 / 6.50 | 100, cpu, `{runs / 'hclm' / 'results.json'}` |" in rows
+    assert f"{head} HCLM w/o SEQ | 79 / 11.98 | 45 / 7.25 | 100, 2 epochs, cpu, `{runs / 'hclm-no-seq' / 'results.json'}` |" in rows
+    assert f"{head} HCLM | 87 / 10.95 | 60 / 6.50 | 100, 2 of 6 epochs, cpu, `{runs / 'hclm' / 'results.json'}` |" in rows
     assert len(rows) == 5
