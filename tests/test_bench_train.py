@@ -85,8 +85,8 @@ def test_push_transitions_cost_their_expected_share(hclm_rows):
 
 def test_needed_push_maps_cost_the_rows_their_passes_compute(hclm_rows):
     """``push_maps="needed"``: the every-transition-maps FLOPs less the expected rows its
-    online and target passes skip, timed on mixed batches, projected at the share assumed
-    from the batched update's."""
+    online and target passes skip, timed on mixed batches, projected at its own measured
+    share."""
     touched = hclm_rows[0]
     (row,) = bench_train.run(["small"], ["hclm"], ["touched"], iters=0, out=None,
                              push_maps=["needed"], push_share=0.5, bootstrap_share=0.25)
@@ -101,7 +101,7 @@ def test_needed_push_maps_cost_the_rows_their_passes_compute(hclm_rows):
     assert row["gflop"] == pytest.approx(row["gflop_every_transition_maps"] - skipped)
     assert 0 < row["gflop_online_maps_row"] and 0 < row["gflop_target_maps_row"]
     assert 0 < row["gflop"] < row["gflop_every_transition_maps"]
-    assert row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:batch"]
+    assert row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:needed"]
     # the batches its update is timed on (--iters > 0) hold pushes and bootstrapping pushes at
     # about the shares asked for
     tc = hrl_train.static_train_config(hrl_train.preset_config("small"))

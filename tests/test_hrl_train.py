@@ -96,7 +96,9 @@ def test_config_checks():
         hrl_train.preset_config("huge")
     # The budget is not part of what a resume must agree with, nor how the update computes.
     assert hrl_train.with_hrl(cfg, epochs=7).checkpoint_config() == cfg.checkpoint_config()
-    assert default.hrl.push_maps == cfg.hrl.push_maps == "batch"  # batch: faster on a GPU
+    # needed (chunk 4): the fastest update measured on an H200; batch on the CPU presets
+    assert (default.hrl.push_maps, default.hrl.update_chunk) == ("needed", 4)
+    assert cfg.hrl.push_maps == hrl_train.preset_config("cpu").hrl.push_maps == "batch"
     assert (hrl_train.with_hrl(cfg, push_maps="push-transitions").checkpoint_config()
             == hrl_train.with_hrl(cfg, push_maps="needed", update_chunk=1).checkpoint_config()
             == cfg.checkpoint_config())

@@ -225,8 +225,9 @@ class HRLConfig:
         prioritized replay favouring pushes), but XLA:CPU compiles the update about 3.5 times
         slower (docs/design-notes.md "Push maps for push transitions only"), and on an H200 the
         default preset's update ran 4.89 updates/s against 11.3 with "batch" (the transitions in
-        turn launch more, smaller kernels; docs/results.md session 22), hence "batch" for every
-        preset. The logged ``train/q_push_max`` is then the mean over
+        turn launch more, smaller kernels; docs/results.md session 22). "batch" is the
+        small and cpu presets' (and the reference the other modes are tested against); the
+        default preset's is "needed", below. The logged ``train/q_push_max`` is then the mean over
         the batch's push transitions. ``"needed"`` (ours, issue 12 item 2): batched like
         ``"batch"`` but only the rows each pass's output enters: the online push maps of the
         push transitions and the target push maps of the push transitions that bootstrap
@@ -240,7 +241,8 @@ class HRLConfig:
         ``default`` batch of 8: at the cpu-preset shares (0.56 push, 0.25 bootstrapping
         pushes) the target pass of a batch of 8 then skips at least one of its two chunks 97 %
         of the time and the online pass 50 %, while each pass still holds 4 x 12 rotated
-        images for the GPU. Not yet timed on a GPU.
+        images for the GPU. Timed at the default preset on one H200 (session 27): 13.07
+        updates/s at 4, 10.57 at 2, 10.86 at 8 (``"batch"``: 11.53).
       act_chunk: how a batched decision runs its networks (``hrl_runtime.policy_step``). 0
         (default): DLAN's high level and every rotated push map, and the pick&place option, on
         every world, in one batched pass each (``hrl.act``), whatever each world then executes.

@@ -165,9 +165,10 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
       ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
       (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8)
       but ``act_chunk=8`` (acting runs the option and the push maps only on the worlds that
-      use them, 8 at a time). ``push_maps`` is HRLConfig's ``"batch"``: on an H200 that update
-      ran 11.3 updates/s against 4.89 for ``"push-transitions"``, which does fewer FLOPs but
-      runs the transitions in turn (docs/results.md session 22).
+      use them, 8 at a time) and ``push_maps="needed"`` with HRLConfig's ``update_chunk`` 4:
+      on one H200 (session 27) that update ran 13.07 updates/s against 11.53 for ``"batch"``
+      (every transition's maps), 10.57 with chunk 2 and 10.86 with chunk 8; ``"push-transitions"``,
+      which runs the transitions in turn, ran 4.89 (session 22; docs/results.md).
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
@@ -222,7 +223,7 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
         # docs/design-notes.md, issue 12 item 5 ("Acting runs each network only on the worlds
         # that use it"); push maps for every transition ("Push maps for push transitions
         # only": measured slower on a GPU, session 22)
-        hc = HRLConfig(act_chunk=8)
+        hc = HRLConfig(act_chunk=8, push_maps="needed")
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
