@@ -19,8 +19,7 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
     bf16 matmul measured on an H100); the share's default is the one measured for the row's
     update on one H200 or H100 (``H100_SHARE``: HCLM 0.29 with ``push_maps="batch"``, 0.209
     with ``"needed"``, 0.077 with ``push-transitions``; BC 0.185 (Transporter) and 0.090
-    (two-stream) with the
-    "fft" transport correlation, 0.046-0.048 with "conv");
+    (two-stream) with the "fft" transport correlation, 0.046-0.048 with "conv");
   * the acting: every world-step of training, validation and test runs the policy's forward
     pass on every world, whatever it then executes (HCLM: DLAN's high level and all its
     rotated push maps, and the pick&place option; BC: the option), at the same share of the

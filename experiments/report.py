@@ -166,8 +166,9 @@ def _n_additional(d: dict):
 def collect_runs(roots) -> list[dict]:
     """Records {"kind": "train"|"evaluate", "method", "task", "success", "length",
     "episodes", "device", "wall_s", "path", "option", "preset", "scale", "option_kind", "clip",
-    "n_additional", "layout"; training runs also "epochs", "planned_epochs"} of every results/evaluate JSON found (evaluations of BC options and of
-    HCLM runs, ``experiments.evaluate``)."""
+    "n_additional", "layout"; training runs also "epochs", "planned_epochs"} of every
+    results/evaluate JSON found (evaluations of BC options and of HCLM runs,
+    ``experiments.evaluate``)."""
     out = []
     for root in roots:
         for path in sorted(Path(root).rglob("*.json")):

@@ -221,8 +221,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
         dl = DLANConfig(two_stream=TwoStreamConfig(use_clip=use_clip, clip_weights=clip_weights,
                                                    dtype=presets.compute_dtype(preset)))
         # docs/design-notes.md, issue 12 item 5 ("Acting runs each network only on the worlds
-        # that use it"); push maps for every transition ("Push maps for push transitions
-        # only": measured slower on a GPU, session 22)
+        # that use it"); push maps for the rows the loss reads, 4 rows per pass ("Only the
+        # rows each pass needs": the fastest update an H200 timed, session 27)
         hc = HRLConfig(act_chunk=8, push_maps="needed")
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
