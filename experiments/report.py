@@ -273,8 +273,9 @@ def _num(x, fmt="{:.2f}") -> str:
 
 
 def _note(r, prefix: str = "") -> str:
-    """Episodes, device, run path and a time-budget cut, for a table's last column."""
-    note = f"{r['episodes']}, {r['device']}, {prefix}`{r['path']}`"
+    """Episodes, epochs trained (HRL runs), device, run path and a time-budget cut, for a
+    table's last column."""
+    note = f"{r['episodes']}, {_epochs(r)}{r['device']}, {prefix}`{r['path']}`"
     return note + (" (training cut by its time budget)" if r.get("stopped_by_time_budget") else "")
 
 
@@ -342,7 +343,8 @@ def table_ablations(runs, paper_scale: bool = True) -> list[str]:
             for r in mine:
                 where = (f"{r['episodes']}, {_epochs(r)}{r['device']}, `{r['path']}`"
                          if g is not None else f"{r['task']}{_scene(r)}, {r['episodes']}, "
-                         f"{_epochs(r)}{r['device']}, `{r['path']}`")
+                         f"{_epochs(r)}{r['device']}, option {r['option_kind']}, "
+                         f"`{r['path']}`")
                 lines.append(f"{head} {_success(r)} / {_num(r['length'])} | {where} |")
     return lines
 

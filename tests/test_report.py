@@ -17,7 +17,8 @@ def test_report_tables_from_runs_and_bench(tmp_path):
            {"task": "cluttered-block-insertion", "method": "hclm", "test_success_rate": 0.61,
             "test_mean_episode_length": 4.25, "test_episodes": 100, "device": "gpu: H100",
             "wall_time_s": 600.0, "stopped_by_time_budget": True, "preset": "default",
-            "scale": "paper", "pick_place_option": "bc two-stream runs/x (step 5)"})
+            "scale": "paper", "pick_place_option": "bc two-stream runs/x (step 5)",
+            "epochs": 3, "config": {"train": {"hrl": {"epochs": 20}}}})
     # A CPU-scale HCLM run with the oracle option: its own table, never beside the paper's.
     _write(runs / "cpu-hclm" / "results.json",
            {"task": "cluttered-block-insertion", "method": "hclm", "test_success_rate": 0.77,
@@ -58,6 +59,7 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     hclm = [l for l in lines if l.startswith("| cluttered-block-insertion | HCLM |")]
     assert len(hclm) == 1 and "97 / 3.28" in hclm[0] and "61 / 4.25" in hclm[0]
     assert "time budget" in hclm[0] and "option bc" in hclm[0]
+    assert "100, 3 of 20 epochs, gpu: H100" in hclm[0]  # a shortened run says so
     # CPU-scale and unlabelled rows: only in their own table, with preset, option and CLIP.
     paper_part, small_part = text.split("## Runs below paper scale")
     assert "77 / 2.50" not in paper_part and "cpu-hclm" not in paper_part
@@ -74,6 +76,7 @@ def test_report_tables_from_runs_and_bench(tmp_path):
     assert rn == ["| cluttered-packing-boxes | RoManNet | 9 / 28.46 | - | |"]
     abl = [l for l in lines if l.startswith("| HCLM w/o TSUS |")]
     assert len(abl) == 1 and "52 / 14.28" in abl[0] and "30 / 15.00" in abl[0]
+    assert ", option " in abl[0]  # bc or oracle: the paper-scale rows say which option
     bc = [l for l in lines if l.startswith("| block-insertion | two-stream |")]
     assert len(bc) == 1 and "| 100 | 93 |" in bc[0]
     assert any(l.startswith("| block-insertion | 100 | 100 | 1.00 | 100 | 12.5 |") for l in lines)
