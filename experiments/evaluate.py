@@ -9,7 +9,7 @@ DIR is a run directory, its ``checkpoints/`` directory or one ``step_*`` directo
 greedy episodes (default 100) on the test seeds, prints the success rate and mean episode length
 and writes them as JSON to FILE (default DIR/evaluate-TASK-SPLIT-N.json; never overwritten).
 A missing or corrupt checkpoint exits 1 with a one-line message; bad arguments, and a run that
-is neither a BC option nor an HCLM run (e.g. ``--method romannet``), exit 2.
+is neither a BC option, an HCLM run nor a RoManNet run, exit 2.
 
 A BC run (``python -m experiments.train --method transporter|two-stream|romannet-bc``; the last:
 RoManNet-demo's pick and place GR-ConvNets, ``hclm_jax.training.romannet_bc_train``) is a greedy
@@ -30,7 +30,10 @@ option; with a romannet-bc run they are RoManNet-demo's nets under the same poli
 An HCLM run directory (``python -m experiments.train --task cluttered-X``) is evaluated with its
 own pick&place option (a several-seed run, ``--seeds``: each ``seed_S`` on the same episodes,
 the JSON as for BC seeds, with ``epoch`` the seeds' epochs); ``--n-additional K`` changes the number of grey cubes (6..16) for the
-generalization test of the paper's Table III (trained with 6).
+generalization test of the paper's Table III (trained with 6). A RoManNet run (``--method
+romannet``: push, pick and place by RL, ``hclm_jax.training.romannet_train.evaluate_run``) is
+evaluated the same way, ``--batch-size`` worlds at once (greedy: the result does not depend on
+it).
 
 ``--set`` changes the evaluation env, dotted: ``task.*`` (the task's config, after
 ``--n-additional``: ``--n-additional 8`` is ``--set task.clutter.n_additional=8``), ``env.*``
@@ -57,6 +60,9 @@ from hclm_jax import overrides
 
 
 
+BC_BATCH = 50  # --batch-size's default for a BC option
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     from hclm_jax.env import tasks
 
@@ -66,7 +72,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=positive_int, default=100)
     p.add_argument("--step", default="best", help="best (default), latest or a step number")
     p.add_argument("--split", default="test", choices=("test", "validation"))
-    p.add_argument("--batch-size", type=positive_int, default=50, help="episodes run at once")
+    p.add_argument("--batch-size", type=positive_int, default=None,
+                   help="episodes run at once (default: 50 for a BC option, the run's num_envs "
+                        "for an HCLM or RoManNet run)")
     p.add_argument("--out", default=None, help="JSON file to write")
     p.add_argument("--policy", default="option",
                    choices=("option", "pp-random-push", "pp-object-push"),
@@ -102,6 +110,10 @@ def main(argv=None) -> int:
 
     if hrl_train.is_hclm_checkpoint(args.checkpoint) or hrl_seeds.seed_run_dirs(args.checkpoint):
         return _evaluate_hclm(args)
+    from hclm_jax.training import romannet_train
+
+    if romannet_train.is_romannet_checkpoint(args.checkpoint):
+        return _evaluate_hclm(args, romannet=True)
     if args.n_additional is not None:
         from hclm_jax.env import tasks
 
@@ -118,7 +130,7 @@ def main(argv=None) -> int:
         return 2
     split_seeds = (seeds.test_seeds if args.split == "test" else seeds.validation_seeds)(args.episodes)
     t0 = time.perf_counter()
-    evaluate = _bc_evaluator(args, min(args.batch_size, args.episodes))
+    evaluate = _bc_evaluator(args, min(args.batch_size or BC_BATCH, args.episodes))
     outs = [evaluate(agent, split_seeds) for _, agent, _ in loaded]
     out, step = outs[0], loaded[0][2]
     per_seed = {}
@@ -215,25 +227,33 @@ def _write(path: Path, result: dict) -> None:
     print(f"wrote {path}")
 
 
-def _evaluate_hclm(args) -> int:
+def _evaluate_hclm(args, romannet: bool = False) -> int:
+    """An HCLM run (one or several seeds), or with ``romannet`` a ``--method romannet`` run
+    (``romannet_train.evaluate_run``, ``--batch-size`` worlds at once), on its own task
+    settings plus ``--n-additional`` and ``--set task.*``."""
     from hclm_jax import runtime
-    from hclm_jax.training import checkpoints, hrl_seeds, hrl_train
+    from hclm_jax.training import checkpoints, hrl_seeds, hrl_train, romannet_train
 
+    kind = "a RoManNet run has no option" if romannet else "an HCLM run uses its own option"
     if args.policy != "option":
-        print("error: --policy applies to BC checkpoints; an HCLM run uses its own option",
-              file=sys.stderr)
+        print(f"error: --policy applies to BC checkpoints; {kind}", file=sys.stderr)
         return 2
     other = sorted(cli_types.settings_roots(args.settings) - {"task"})
     if other:
-        print(f"error: --set {', '.join(r + '.*' for r in other)} applies to BC checkpoints; an "
-              "HCLM run keeps its own env and scene settings (task.* may be set)", file=sys.stderr)
+        run = "a RoManNet" if romannet else "an HCLM"
+        print(f"error: --set {', '.join(r + '.*' for r in other)} applies to BC checkpoints; "
+              f"{run} run keeps its own env and scene settings (task.* may be set)",
+              file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    several = hrl_seeds.seed_run_dirs(args.checkpoint)  # a --seeds run: each seed, then the mean
+    several = not romannet and hrl_seeds.seed_run_dirs(args.checkpoint)  # each seed, then mean
     evaluate = hrl_seeds.evaluate_seeds if several else hrl_train.evaluate_run
+    if romannet:
+        evaluate = romannet_train.evaluate_run
     try:  # the run's own task settings, then --n-additional, then --set task.*
         out = evaluate(args.checkpoint, args.task, args.episodes, args.step, args.split,
-                       args.n_additional, task_settings=args.settings)
+                       args.n_additional, task_settings=args.settings,
+                       batch_size=args.batch_size)
     except checkpoints.CheckpointError as e:
         _error(e)
         return 1

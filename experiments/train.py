@@ -192,8 +192,8 @@ def _check_settings(p: argparse.ArgumentParser, args) -> None:
         p.error(f"--set: {e}")
     if args.list_settings:
         paths = hclm_overrides.field_paths(cfg)
-        if args.method not in BC_METHODS + RL_METHODS:
-            from hclm_jax.env import tasks  # HCLM runs also take the task's own settings
+        if args.method not in BC_METHODS:
+            from hclm_jax.env import tasks  # HCLM and RoManNet runs also take task settings
 
             paths = [x for x in paths if not x.startswith("task_settings")] + \
                 hclm_overrides.field_paths({"task": tasks.default_config(args.task)})
@@ -283,7 +283,9 @@ def _romannet_config(args):
     if args.learning_rate is not None:
         cfg = dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo,
                                                                 learning_rate=args.learning_rate))
-    return hclm_overrides.apply(cfg, args.settings)
+    from hclm_jax.training import hclm_config  # task.* join task_settings, as for HCLM
+
+    return hclm_config.with_settings(cfg, args.settings, args.task)
 
 
 def _run_dir(args):

@@ -84,6 +84,25 @@ def numpy_variables(config, seed=0):
 
 # -- cheap unit tests ----------------------------------------------------------------------------
 
+def test_updates_at_spreads_a_fractional_rate_evenly():
+    """``hrl_config.updates_at``: floor(T r) updates after T steps for r = rate x worlds, as
+    evenly spread as whole updates allow; a whole r is r at every step (the integer schedule)."""
+    from hclm_jax.algorithms.hrl_config import HRLConfig, updates_at
+
+    assert [updates_at(t, 2, 1) for t in range(4)] == [2, 2, 2, 2]
+    assert [updates_at(t, 1, 64) for t in range(3)] == [64, 64, 64]
+    assert [updates_at(t, 0.4, 1) for t in range(10)] == [0, 0, 1, 0, 1, 0, 0, 1, 0, 1]
+    for rate, exact_rate, worlds in ((0.4, (2, 5), 64), (1 / 3, (1, 3), 1), (0.25, (1, 4), 2),
+                                     (0.7, (7, 10), 3)):
+        done = np.cumsum([updates_at(t, rate, worlds) for t in range(200)])
+        p, q = exact_rate
+        assert list(done) == [(t + 1) * p * worlds // q for t in range(200)], (rate, worlds)
+    assert HRLConfig(updates_per_step=0.4).updates_per_step == 0.4
+    for bad in (0, -1, float("nan"), True):
+        with pytest.raises(ValueError, match="HRLConfig.updates_per_step must be a finite number"):
+            HRLConfig(updates_per_step=bad)
+
+
 def test_config_checks():
     cfg = hrl_train.preset_config("small")
     assert cfg.obs_stride == 4 and cfg.train.dlan.image_shape == (80, 40)
@@ -267,6 +286,24 @@ def test_small_preset_end_to_end(first_run):
     assert mgr.steps() == [1]
 
 
+def test_a_fractional_update_rate_spreads_the_updates(first_run, tmp_path):
+    """``updates_per_step`` 0.25 at 2 worlds: one update every second batched env step
+    (``updates_at``), so floor(T / 2) after T steps, where the first run's rate of 1 did one
+    per world-step; the rate is not part of the compiled programs, which the runs share."""
+    from hclm_jax.training import hrl_runtime
+
+    cfg, _, first, _ = first_run
+    assert first["updates"] == first["env_steps"]  # 1 per world-step (min_size 2 = 2 worlds)
+    slow = hrl_train.with_hrl(cfg, updates_per_step=0.25)
+    assert hrl_runtime.static_train_config(slow) == hrl_runtime.static_train_config(cfg)
+    res = hrl_train.run_hclm(_task(), slow, tmp_path / "run", pick_place_policy="oracle",
+                             init_variables=numpy_variables(cfg))
+    steps = res["env_steps"] // cfg.num_envs
+    assert res["updates"] == steps // 2 and res["updates"] >= 1
+    train = [r for r in metrics.read_metrics(tmp_path / "run") if "train/episodes" in r]
+    assert train[0]["train/updates"] == res["updates"] and np.isfinite(train[0]["train/loss"])
+
+
 def test_resume_continues_from_checkpoint(first_run):
     cfg, run_dir, _, _ = first_run
     saved, _, meta = hrl_train.load_train_state(run_dir, "latest")
@@ -354,6 +391,11 @@ def test_evaluate_run_reuses_the_saved_option(first_run, tmp_path):
     if out["epoch"] == saved["best_epoch"]:
         assert out["success"] == saved["test_success"][:2]
         assert out["length"] == saved["test_length"][:2]
+    # One world at a time (``batch_size``, experiments.evaluate --batch-size) plays the same
+    # greedy episodes as the run's two.
+    one = hrl_train.evaluate_run(run_dir, _task(), episodes=2, batch_size=1)
+    assert one["batch_size"] == 1 and out["batch_size"] == cfg.num_envs
+    assert (one["success"], one["length"]) == (out["success"], out["length"])
     with pytest.raises(ValueError, match="trained on"):
         hrl_train.evaluate_run(run_dir, "cluttered-packing-boxes", episodes=1)
     with pytest.raises(ValueError, match="n_additional"):

@@ -1,4 +1,5 @@
 """RoManNet baseline (paper V-B): three GR-ConvNets, rotations, TPG, LAE, implicit greedy, update."""
+import dataclasses
 import json
 import math
 
@@ -239,6 +240,45 @@ def test_presets_build_and_the_view_must_match_the_stride():
         rt.preset_config("huge")
 
 
+def test_task_settings_reach_the_run_and_evaluate_finds_the_run(tmp_path, capsys):
+    """``--set task.*`` of a RoManNet run joins ``task_settings`` (the paper's Table V trains on
+    the pile; checked against the task's config before any work), the checkpoint's config.json
+    keeps them and marks the run as RoManNet's, and ``experiments.evaluate`` takes such a run:
+    an unfinished one (no results.json) or a ``--policy`` is a one-line error."""
+    from experiments import evaluate, train
+    from hclm_jax.training import checkpoints, hclm_config, hrl_train, romannet_train as rt
+
+    name = "cluttered-place-red-in-green"
+    base = ["--task", name, "--method", "romannet", "--preset", "small"]
+    cfg = train._romannet_config(train.parse_args(
+        base + ["--set", "task.clutter.layout=pile", "--set", "updates_per_step=2"]))
+    assert cfg.task_settings == ("task.clutter.layout=pile",) and cfg.updates_per_step == 2
+    assert hclm_config.task_config(name, cfg).clutter.layout == "pile"
+    assert hclm_config.task_config(name, cfg, n_additional=10).clutter.n_additional == 10
+    with pytest.raises(SystemExit):
+        train.parse_args(base + ["--set", "task.clutter.layout=heap"])
+    assert "ClutterConfig.layout must be one of" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="RoManNetRunConfig.task_settings"):
+        dataclasses.replace(cfg, task_settings=("clutter.layout=pile",))
+    run = tmp_path / "run"
+    checkpoints.CheckpointManager(run / "checkpoints", {"task": name, **cfg.checkpoint_config()})
+    assert rt.is_romannet_checkpoint(run) and not hrl_train.is_hclm_checkpoint(run)
+    assert rt.config_from_checkpoint(run / "checkpoints").checkpoint_config() == \
+        cfg.checkpoint_config()
+    hclm_run = tmp_path / "hclm"
+    hcfg = hrl_train.preset_config("small")
+    checkpoints.CheckpointManager(hclm_run / "checkpoints", {"task": name,
+                                                             **checkpoints.to_jsonable(hcfg)})
+    assert hrl_train.is_hclm_checkpoint(hclm_run) and not rt.is_romannet_checkpoint(hclm_run)
+    capsys.readouterr()
+    assert evaluate.main(["--task", name, "--checkpoint", str(run), "--n-additional", "8"]) == 1
+    err = capsys.readouterr().err
+    assert "results.json is missing" in err and "--resume" in err and len(err.splitlines()) == 1
+    assert evaluate.main(["--task", name, "--checkpoint", str(run),
+                          "--policy", "pp-random-push"]) == 2
+    assert "RoManNet run has no option" in capsys.readouterr().err
+
+
 def test_report_labels_romannet_runs_as_rl(tmp_path):
     from experiments import report
 
@@ -290,3 +330,11 @@ def test_small_preset_runs_end_to_end(tmp_path):
     assert len(train) == 1 and train[0]["train/updates"] > 0
     assert np.isfinite(train[0]["train/loss"]) and 0.0 <= train[0]["train/epsilon_lae"] <= 1.0
     assert checkpoints.CheckpointManager(tmp_path / "run" / "checkpoints", None).steps() == [1]
+    assert on_disk["task_settings"] == []
+    # ``evaluate_run`` (experiments.evaluate's path for RoManNet runs) replays the run's own
+    # greedy test on the same seeds, at another batch size: the same episodes, to the step.
+    ev = rt.evaluate_run(tmp_path / "run", TinyPlaceTask(), episodes=2, batch_size=1)
+    assert ev["success"] == on_disk["test_success"] and ev["length"] == on_disk["test_length"]
+    assert (ev["method"], ev["epoch"], ev["pick_place_option_kind"]) == ("romannet", 1, "rl")
+    with pytest.raises(ValueError, match="apply to a task given by name"):
+        rt.evaluate_run(tmp_path / "run", TinyPlaceTask(), n_additional=8)

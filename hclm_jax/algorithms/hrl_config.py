@@ -11,6 +11,8 @@ High-level action indices (the order of DLAN's two high-level Q values) also liv
 from __future__ import annotations
 
 import dataclasses
+import fractions
+import math
 from typing import Literal
 
 from hclm_jax import config_checks as check
@@ -177,7 +179,9 @@ class HRLConfig:
       episodes_per_epoch: training episodes per epoch. Ours: 100.
       validation_episodes: episodes on validation seeds after each epoch. Paper: 100.
       test_episodes: episodes on test seeds for the best checkpoint. Paper: 100.
-      updates_per_step: gradient updates per environment step (per transition added). Ours: 1.
+      updates_per_step: gradient updates per world-step (per transition added), a positive
+        number: ``updates_at`` spreads a fractional rate evenly over the batched env steps
+        (0.5 at one world: one update every second step). Ours: 1 (the paper gives no value).
       target_update_period: gradient updates between hard copies of the online DLAN parameters
         into the target parameters used for max_a' Q(o_t, a'). Ours: 100. The paper does not say
         whether it uses a target network.
@@ -274,7 +278,7 @@ class HRLConfig:
     episodes_per_epoch: int = 100
     validation_episodes: int = 100
     test_episodes: int = 100
-    updates_per_step: int = 1
+    updates_per_step: float = 1
     target_update_period: int = 100
     push_reward_weight: float = 0.75
     pick_place_reward_weight: float = 1.0
@@ -315,10 +319,22 @@ class HRLConfig:
                      "pick_place_reward_weight"):
             check.real(self, name, 0, low_open=True)
         for name in ("epochs", "episodes_per_epoch", "validation_episodes", "test_episodes",
-                     "updates_per_step", "target_update_period", "update_chunk"):
+                     "target_update_period", "update_chunk"):
             check.positive_int(self, name)
+        check.real(self, "updates_per_step", 0, low_open=True, note="per world-step")
         check.non_negative_int(self, "act_chunk", note="worlds per pass; 0 = every world")
         check.real(self, "task_failure_reward", high=0)
         for name, kind in (("seq", SEQConfig), ("exploration", ExplorationConfig),
                            ("replay", ReplayConfig)):
             check.instance_of(self, name, kind)
+
+
+def updates_at(env_step: int, updates_per_step: float, num_envs: int) -> int:
+    """Gradient updates after batched env step ``env_step`` (0-based, counted over the run) of
+    ``num_envs`` worlds: ``floor((t + 1) r) - floor(t r)`` with ``r = updates_per_step *
+    num_envs`` taken as an exact fraction, so that after T steps ``floor(T r)`` updates have
+    run. A whole ``r`` gives ``r`` at every step (the schedule of an integer
+    ``updates_per_step``); ``r = 0.4`` gives 0, 0, 1, 0, 1, 0, 0, 1, 0, 1, ..."""
+    rate = fractions.Fraction(updates_per_step).limit_denominator(10 ** 6) * int(num_envs)
+    t = int(env_step)
+    return math.floor((t + 1) * rate) - math.floor(t * rate)

@@ -255,6 +255,25 @@ def task_config(task_name: str, config: HCLMConfig, n_additional: int | None = N
     return overrides.apply({"task": cfg}, list(extra_settings))["task"]
 
 
+def task_object(task_name, config) -> tuple:
+    """(the Task to build a run's env with, or None for the registered task by name; the task's
+    name) of ``task_name`` (a name or a ``Task``) under ``config.task_settings`` (an
+    ``HCLMConfig`` or any config with that field, e.g. ``RoManNetRunConfig``). A name with task
+    settings is built with them (``task_config``); a Task object with task settings is refused
+    (ValueError)."""
+    from hclm_jax.env.task import Task
+
+    task_obj = task_name if isinstance(task_name, Task) else None
+    task_name = task_obj.name if task_obj is not None else task_name
+    if task_obj is not None and config.task_settings:
+        raise ValueError(f"task_settings {list(config.task_settings)} apply to a task given by "
+                         "name; a Task object comes configured already (build it with the "
+                         "settings, or pass the name)")
+    if task_obj is None and config.task_settings:
+        task_obj = tasks.make(task_name, task_config(task_name, config))
+    return task_obj, task_name
+
+
 def with_settings(config: HCLMConfig, settings, task_name: str) -> HCLMConfig:
     """``config`` with ``--set`` settings: ``task.*`` ones join ``task_settings`` (checked
     against ``task_name``'s config), the others override HCLMConfig fields. Raises

@@ -189,7 +189,8 @@ def load_run(run_dir: str | os.PathLike, task_name: str | None = None, step: int
 
 def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None, episodes: int = 100,
                  step: int | str = "best", split: str = "test",
-                 n_additional: int | None = None, task_settings=()) -> dict:
+                 n_additional: int | None = None, task_settings=(),
+                 batch_size: int | None = None) -> dict:
     """Greedy evaluation of a saved HCLM run, e.g. on more clutter (paper Table III).
 
     Args:
@@ -205,6 +206,9 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
       task_settings: more ``task.KEY=VALUE`` settings (``experiments.evaluate --set``), applied
         after the run's own ``HCLMConfig.task_settings`` and ``n_additional`` (as the CLI's
         ``--set`` comes after ``--n-additional`` for BC options).
+      batch_size: worlds stepped at once (default: the run's ``num_envs``; the cpu preset's
+        is 1). Greedy episodes depend only on their seeds (``evaluate``), so this sets the
+        speed, not the episodes, up to the float rounding of batched network passes.
     Returns:
       ``evaluate``'s dict plus task, method (``method_name``), n_additional, epoch,
       pick_place_option, and the run's labels from its ``results.json`` (trained_on: the run's
@@ -231,6 +235,8 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
         plain = n_additional is None and not scene_settings
         task = task_name if plain else tasks.make(task_name, task_cfg)
         n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
+    if batch_size is not None:
+        config = dataclasses.replace(config, num_envs=int(batch_size))
     rt = _runtime_for(task, config, policy)
     split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
     ev = evaluate(rt, state.variables, split_seeds)
@@ -240,4 +246,5 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     return {"task": task_name, "trained_on": saved["task"], "method": method_name(config, option),
             "task_settings": list(scene_settings),
             "n_additional": n_cubes, "epoch": int(meta["step"]), "pick_place_option": option,
+            "batch_size": int(config.num_envs),
             **labels, **ev}

@@ -23,7 +23,8 @@ One batched env step (``HCLMConfig.num_envs`` worlds, all always running: done w
    them in Python): the ``num_envs`` transitions go into the prioritized replay (o_tm1 and o_t
    as uint8 RGB + float16 height at DLAN's resolution, a_high, push k/u/v in the push-map frame,
    is_random, reward, terminal); transitions of physics-failed worlds get priority 0 (never
-   sampled). Then ``updates_per_step * num_envs`` updates (``hrl.update_step`` on replay
+   sampled). Then ``updates_per_step * num_envs`` updates (``hrl_config.updates_at``: a
+   fractional rate spread evenly over the steps; ``hrl.update_step`` on replay
    samples with importance weights; new priorities written back), once the replay holds
    ``replay.min_size`` transitions.
 4. Worlds that are done start the next unused train episodes, in world order, from
@@ -51,6 +52,7 @@ import numpy as np
 from hclm_jax import sharding
 from hclm_jax.algorithms import exploration
 from hclm_jax.algorithms.hrl import HRLTrainState
+from hclm_jax.algorithms.hrl_config import updates_at
 from hclm_jax.env.env import PICK_PLACE, PUSH, EnvState
 from hclm_jax.training import interrupts
 from hclm_jax.training.hclm_config import HCLMConfig
@@ -125,7 +127,8 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
         new, info = rt.step(state, action)
         items, failed = transition_items(rt.view, rec, new, info)
         train_state, replay_state, s, n = rt.store_and_update(
-            train_state, replay_state, k_update, items, failed, epoch_arr, beta_arr)
+            updates_at(env_steps, hc.updates_per_step, b), train_state, replay_state, k_update,
+            items, failed, epoch_arr, beta_arr)
         if tally.steps == 0 and on_first_step is not None:
             on_first_step()
         tally.add_updates(int(n), s)

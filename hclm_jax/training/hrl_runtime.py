@@ -203,14 +203,15 @@ def store_and_update(runtime: "_Runtime", n_updates: int, train_state: HRLTrainS
                      replay_state, key: Array, items: dict, failed: Array, epoch: Array,
                      beta: Array):
     """``store``, then ``n_updates`` ``sampled_update`` calls (keys ``fold_in(key, i)``) if
-    ``can_update``. Returns (train_state, replay_state, metric sums, updates done).
+    ``can_update``; the loop passes ``hrl_config.updates_at`` of its env step. Returns
+    (train_state, replay_state, metric sums, updates done).
 
     The loop and the check run in Python around two jitted programs, not as a ``fori_loop``
     under ``lax.cond`` inside one: XLA:CPU ran the update 16x slower inside the loop (61 s vs
     3.8 s, DLAN width 16 at 80 x 40, batch 4; docs/design-notes.md "cpu preset")."""
     replay_state = runtime.store(replay_state, items, failed)
     sums = {k: jnp.zeros((), jnp.float32) for k in _UPDATE_METRICS}
-    if not bool(runtime.can_update(replay_state)):
+    if n_updates == 0 or not bool(runtime.can_update(replay_state)):
         return train_state, replay_state, sums, 0
     for i in range(n_updates):
         train_state, replay_state, m = runtime.update(train_state, replay_state,
@@ -258,7 +259,6 @@ class _Runtime:
         self.pick_place_policy = pick_place_policy
         self.valued_option = valued_option(pick_place_policy)
         self.buffer = make_buffer(config)
-        n_updates = hc.updates_per_step * config.num_envs
         train = static_train_config(config)
         self.policy = jax.jit(functools.partial(policy_step, train, config.obs_stride,
                                                 pick_place_policy, self.valued_option))
@@ -266,7 +266,7 @@ class _Runtime:
         self.can_update = jax.jit(functools.partial(can_update, self.buffer))
         self.update = jax.jit(functools.partial(sampled_update, train, self.buffer),
                               donate_argnums=(0, 1))
-        self.store_and_update = functools.partial(store_and_update, self, n_updates)
+        self.store_and_update = functools.partial(store_and_update, self)
         self.select = jax.jit(rollout.select_worlds)
         self.view = jax.jit(functools.partial(dlan_view, stride=config.obs_stride))
 
@@ -287,9 +287,10 @@ def valued_option(pick_place_policy) -> ValuedPickPlacePolicy | None:
 
 
 def static_train_config(config: HCLMConfig) -> HRLTrainConfig:
-    """``config.train`` with the budget fields (unused by ``act`` and ``update_step``) fixed, so
-    that runs differing only in their budget share compiled programs."""
-    hc = dataclasses.replace(config.hrl, epochs=1, validation_episodes=1, test_episodes=1)
+    """``config.train`` with the budget fields and the update rate (unused by ``act`` and
+    ``update_step``) fixed, so that runs differing only in them share compiled programs."""
+    hc = dataclasses.replace(config.hrl, epochs=1, validation_episodes=1, test_episodes=1,
+                             updates_per_step=1)
     return dataclasses.replace(config.train, hrl=hc)
 
 

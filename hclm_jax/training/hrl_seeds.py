@@ -48,7 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from hclm_jax.algorithms import exploration
-from hclm_jax.training import checkpoints, hrl_loop, hrl_train, interrupts
+from hclm_jax.algorithms.hrl_config import updates_at
+from hclm_jax.training import checkpoints, hclm_config, hrl_loop, hrl_train, interrupts
 from hclm_jax.training import metrics as metrics_lib
 from hclm_jax.training import rollout
 from hclm_jax.training import seeds as seeds_lib
@@ -84,7 +85,7 @@ def seed_run_dirs(run_dir) -> list[tuple[int, Path]]:
 
 
 def evaluate_seeds(run_dir, task_name=None, episodes: int = 100, step="best", split="test",
-                   n_additional=None, task_settings=()) -> dict:
+                   n_additional=None, task_settings=(), batch_size=None) -> dict:
     """``hrl_eval.evaluate_run`` of every seed of a several-seed run on the same episodes:
     the seed 0 dict's fields, with ``success_rate``, ``mean_episode_length``,
     ``push_count`` and ``pick_place_count`` the mean over seeds, ``*_std`` (ddof 0),
@@ -94,7 +95,8 @@ def evaluate_seeds(run_dir, task_name=None, episodes: int = 100, step="best", sp
     if not runs:
         raise checkpoints.CheckpointError(f"{run_dir} holds no seed_S run directories")
     outs = [hrl_train.evaluate_run(d, task_name, episodes, step, split, n_additional,
-                                   task_settings=task_settings) for _, d in runs]
+                                   task_settings=task_settings, batch_size=batch_size)
+            for _, d in runs]
     out = {k: v for k, v in outs[0].items() if k not in ("success", "length")}
     for name in ("success_rate", "mean_episode_length", "push_count", "pick_place_count"):
         values = [o[name] for o in outs]
@@ -141,7 +143,7 @@ class SeedPrograms:
         config = rt.config
         train = static_train_config(config)
         self.rt, self.n = rt, n_seeds
-        self.n_updates = config.hrl.updates_per_step * config.num_envs
+        self.updates_per_step, self.num_envs = config.hrl.updates_per_step, config.num_envs
         policy = functools.partial(policy_step, train, config.obs_stride, rt.pick_place_policy,
                                    rt.valued_option)
         # (variables [S], keys [S, 2], worlds [S, B], epsilon_high [], epsilon_push [S])
@@ -166,24 +168,29 @@ class SeedPrograms:
         new, info = self.unflat((new, info))
         return self.select(active, new, worlds), info
 
-    def store_and_update(self, train_state, replay, keys, items, failed, epochs, betas, active):
-        """``hrl_runtime.store_and_update`` for every ``active`` seed: store, then
-        ``n_updates`` masked updates where the seed's replay can be sampled. Returns
-        (train_state, replay, metric sums [S] per name, updates done per seed (numpy [S]))."""
+    def store_and_update(self, train_state, replay, keys, items, failed, epochs, betas, active,
+                         env_steps):
+        """``hrl_runtime.store_and_update`` for every ``active`` seed: store, then each seed's
+        ``hrl_config.updates_at(env_steps[s])`` masked updates where its replay can be
+        sampled. Returns (train_state, replay, metric sums [S] per name, updates done per seed
+        (numpy [S]))."""
         replay = self.store(replay, items, failed, active)
-        can = np.asarray(self.can_update(replay)) & active
+        n_seed = np.asarray([updates_at(t, self.updates_per_step, self.num_envs)
+                             for t in np.asarray(env_steps)], np.int64)
+        can = np.asarray(self.can_update(replay)) & active & (n_seed > 0)
         sums = {k: np.zeros(self.n) for k in hrl_loop._UPDATE_METRICS}
         if not can.any():
             return train_state, replay, sums, np.zeros(self.n, np.int64)
-        mask = jnp.asarray(can)
         total = None
-        for i in range(self.n_updates):
+        for i in range(int(n_seed[can].max())):
+            now = jnp.asarray(can & (n_seed > i))
             k_i = self.fold(keys, jnp.full((self.n,), i, jnp.uint32))
-            train_state, replay, m = self.update(train_state, replay, k_i, epochs, betas, mask)
+            train_state, replay, m = self.update(train_state, replay, k_i, epochs, betas, now)
+            m = jax.tree.map(lambda v: jnp.where(now, v, 0), m)  # masked seeds' do not count
             total = m if total is None else jax.tree.map(jnp.add, total, m)
         for k, v in jax.device_get(total).items():
             sums[k] = np.where(can, np.asarray(v, np.float64), 0.0)
-        return train_state, replay, sums, np.where(can, self.n_updates, 0)
+        return train_state, replay, sums, np.where(can, n_seed, 0)
 
 
 def train_epoch_seeds(sp: SeedPrograms, config: HCLMConfig, carries: Sequence, epochs: Sequence,
@@ -241,7 +248,7 @@ def train_epoch_seeds(sp: SeedPrograms, config: HCLMConfig, carries: Sequence, e
         items, failed = hrl_loop.transition_items(sp.rt.view, rec, new, info)
         train_state, replay, sums, n_upd = sp.store_and_update(
             train_state, replay, sp.fold(k_upd, steps_arr), items, failed, epochs_arr, betas,
-            running)
+            running, env_steps)
         if first and on_first_step is not None:
             on_first_step()
         first = False
@@ -295,7 +302,7 @@ def run_hclm_seeds(task_name, config: HCLMConfig, run_dir, pick_place_policy=Non
                          f"this run has {jax.process_count()} (jax.distributed): start one "
                          "several-process run per seed (--seed S), or drop the distributed "
                          "variables for a one-process --seeds run")
-    task_obj, task_name = hrl_train._task_object(task_name, config)
+    task_obj, task_name = hclm_config.task_object(task_name, config)
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     policy_obj, option_name = hrl_train._resolve_pick_place(task_name, config, pick_place_policy)

@@ -68,7 +68,7 @@ from hclm_jax.training.hclm_config import (ABLATIONS, as_method, BEST_METRIC, cl
                                            HCLMConfig, HRL_METHODS, method_name, task_config,
                                            with_settings,
                                            OPTION_METHOD, OPTION_NETWORKS, ORACLE,
-                                           preset_config, RESULTS_FILE, with_hrl)
+                                           preset_config, RESULTS_FILE, task_object, with_hrl)
 from hclm_jax.training.hrl_runtime import (_episode_keys, _resolve_pick_place, _runtime_for,
                                            check_option_checkpoint, FreshWorlds, can_update, dlan_to_env_pixel,
                                            dlan_view, make_buffer, PickPlacePolicy, policy_step,
@@ -116,21 +116,7 @@ def _resume_target(rt, num_envs: int) -> dict:
                              for k in hrl_loop.EPISODE_SUMS}}
 
 
-def _task_object(task_name: str | Task, config: HCLMConfig) -> tuple[Task | None, str]:
-    """(the Task to build the runtime with, or None for the registered task by name; the task's
-    name). A name with ``config.task_settings`` is built with them; a Task object with task
-    settings is refused."""
-    task_obj = task_name if isinstance(task_name, Task) else None
-    task_name = task_obj.name if task_obj is not None else task_name
-    if task_obj is not None and config.task_settings:
-        raise ValueError(f"task_settings {list(config.task_settings)} apply to a task given by "
-                         "name; a Task object comes configured already (build it with the "
-                         "settings, or pass the name)")
-    if task_obj is None and config.task_settings:
-        from hclm_jax.env import tasks
 
-        task_obj = tasks.make(task_name, task_config(task_name, config))
-    return task_obj, task_name
 
 
 def _start(mgr, rt, config: HCLMConfig, latest, init_variables, exact_resume: bool):
@@ -237,7 +223,7 @@ def run_hclm(task_name: str | Task, config: HCLMConfig, run_dir: str | os.PathLi
                                         init_variables=init_variables,
                                         validation_seeds=validation_seeds, test_seeds=test_seeds)
     t_start = time.perf_counter()
-    task_obj, task_name = _task_object(task_name, config)
+    task_obj, task_name = task_object(task_name, config)
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     policy_obj, option_name = _resolve_pick_place(task_name, config, pick_place_policy)

@@ -46,7 +46,7 @@ from hclm_jax.env import tasks
 from hclm_jax.env.env import PUSH, Action, BatchedEnv, Env, EnvState
 from hclm_jax.env.task import Task
 from hclm_jax.networks.grconvnet import GRConvNetConfig
-from hclm_jax.training import checkpoints, interrupts, metrics as metrics_lib, presets, rollout
+from hclm_jax.training import checkpoints, hclm_config, interrupts, metrics as metrics_lib, presets, rollout
 from hclm_jax.training import seeds as seeds_lib
 from hclm_jax.training.hrl_eval import _eval_metrics
 from hclm_jax.training.hrl_runtime import (FreshWorlds, _strip, can_update, dlan_to_env_pixel,
@@ -77,6 +77,10 @@ class RoManNetRunConfig:
         one replayed update per action at batch 1; ours samples every update from the replay).
       replay: prioritized replay (``ReplayConfig``, HCLM's). Ours: HCLM's preset values.
       seed: seed of the nets' init, exploration and replay sampling.
+      task_settings: ``task.KEY=VALUE`` overrides of the task's default config
+        (``experiments.train --set task.*``, e.g. ``task.clutter.layout=pile`` for the paper's
+        Table V), as ``HCLMConfig.task_settings``: the run trains on them, records them in
+        ``results.json`` and ``evaluate_run`` applies them again. Ours: () (the task's default).
       progress: tqdm bars on stderr.
       time_budget_s: wall seconds after which no further epoch starts (0: none), as HCLM's.
       preset: label of the preset the settings came from.
@@ -92,12 +96,16 @@ class RoManNetRunConfig:
     updates_per_step: int = 1
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     seed: int = 0
+    task_settings: tuple[str, ...] = ()
     progress: bool = True
     time_budget_s: float = 0.0
     preset: str = "custom"
 
     def __post_init__(self):
         check.instance_of(self, "algo", rm.RoManNetConfig)
+        check.require(self, "task_settings", isinstance(self.task_settings, tuple) and all(
+            isinstance(x, str) and x.startswith("task.") and "=" in x for x in self.task_settings),
+            "a tuple of task.KEY=VALUE strings")
         check.instance_of(self, "replay", ReplayConfig)
         check.instance_of(self, "preset", str)
         check.boolean(self, "progress")
@@ -302,6 +310,91 @@ def evaluate(rt: Runtime, variables: dict, seeds, key: Array) -> dict:
             "wall_s": wall}
 
 
+def is_romannet_checkpoint(path) -> bool:
+    """True if ``path`` (run, checkpoints or step directory) holds a ``--method romannet`` run's
+    checkpoint (its ``config.json`` has RoManNet's ``algo`` and LAE settings)."""
+    try:
+        saved = checkpoints.load_config(checkpoints.checkpoint_root(path))
+    except checkpoints.CheckpointError:
+        return False
+    return (isinstance(saved, dict) and isinstance(saved.get("algo"), dict)
+            and "lae_beta" in saved["algo"] and "num_envs" in saved)
+
+
+def config_from_checkpoint(directory) -> RoManNetRunConfig:
+    """The ``RoManNetRunConfig`` of a run's ``checkpoints/config.json`` (the fields
+    ``checkpoint_config`` leaves out take their defaults)."""
+    saved = dict(checkpoints.load_config(directory))
+    saved.pop("task", None)  # ``run_romannet`` records the task beside the config
+    return checkpoints.from_jsonable(RoManNetRunConfig, saved)
+
+
+def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None,
+                 episodes: int = 100, step: int | str = "best", split: str = "test",
+                 n_additional: int | None = None, task_settings=(),
+                 batch_size: int | None = None) -> dict:
+    """Greedy evaluation of a saved RoManNet run, e.g. on more grey cubes (paper Table V).
+
+    Args:
+      run_dir: a ``--method romannet`` run directory (``checkpoints/`` and ``results.json``).
+      task_name: task to run (default: the run's), or a ``Task`` object (then ``n_additional``
+        and ``task_settings`` must be empty).
+      episodes: episodes on the ``split`` seeds (``seeds.test_seeds`` / ``validation_seeds``).
+      step: "best", "latest" or an epoch.
+      split: "test" or "validation".
+      n_additional: grey cubes (``ClutterConfig.n_additional``; default: the run's task's).
+      task_settings: more ``task.KEY=VALUE`` settings, after the run's own
+        ``RoManNetRunConfig.task_settings`` and ``n_additional`` (as for HCLM runs).
+      batch_size: worlds stepped at once (default: the run's ``num_envs``). With greedy
+        evaluation (``eval_epsilon`` 0, the default) no action reads a key, so the result does
+        not depend on it; each world starts its next episode when its own ends.
+    Returns:
+      ``evaluate``'s dict plus task, trained_on, method ("romannet"), task_settings,
+      n_additional, epoch, pick_place_option and the run's labels (preset, scale,
+      pick_place_option_kind "rl", clip_weights_used False), for ``experiments.report``.
+    Raises:
+      checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
+      ValueError: n_additional or task settings with a Task object, n_additional on a clean task.
+    """
+    import json
+
+    root = checkpoints.checkpoint_root(Path(run_dir))
+    results_file = root.parent / RESULTS_FILE
+    if not results_file.exists():
+        raise checkpoints.CheckpointError(
+            f"{results_file} is missing: evaluate a finished RoManNet run, or finish it with "
+            "--resume")
+    saved = json.loads(results_file.read_text())
+    config = config_from_checkpoint(root)
+    task_obj = task_name if isinstance(task_name, Task) else None
+    if task_obj is not None and (n_additional is not None or task_settings):
+        raise ValueError("n_additional and task_settings apply to a task given by name")
+    name = task_obj.name if task_obj is not None else (task_name or saved["task"])
+    settings = (*config.task_settings, *task_settings)
+    if task_obj is not None:
+        task, n_cubes = task_obj, None
+    else:  # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
+        task_cfg = hclm_config.task_config(name, config, n_additional, task_settings)
+        task = tasks.make(name, task_cfg)
+        n_cubes = (int(task_cfg.clutter.n_additional)
+                   if name.startswith(tasks.CLUTTERED_PREFIX) else 0)
+    b = int(batch_size or config.num_envs)
+    run_cfg = dataclasses.replace(config, num_envs=b, task_settings=(), replay=dataclasses.replace(
+        config.replay, buffer_size=max(config.replay.buffer_size, b)))
+    rt = Runtime(task, run_cfg)
+    mgr = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
+    tree, meta = mgr.restore(abstract_checkpoint(config), step)
+    params = jax.tree_util.tree_map(jnp.asarray, tree["train_state"].params)
+    split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
+    run_key = jax.random.PRNGKey(config.seed)
+    ev = evaluate(rt, params, split_seeds, jax.random.fold_in(run_key, 4))
+    labels = {k: saved.get(k) for k in ("preset", "scale", "pick_place_option_kind",
+                                        "clip_weights_used", "pick_place_option")}
+    return {"task": name, "trained_on": saved["task"], "method": METHOD,
+            "task_settings": list(settings), "n_additional": n_cubes,
+            "epoch": int(meta["step"]), "batch_size": b, **labels, **ev}
+
+
 def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str | os.PathLike,
                  resume: bool = False, *, validation_seeds=None, test_seeds=None) -> dict:
     """Train RoManNet on ``task_name`` (a cluttered task), test the best checkpoint, write
@@ -310,8 +403,7 @@ def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str 
     from hclm_jax import runtime as runtime_lib
 
     t_start = time.perf_counter()
-    task_obj = task_name if isinstance(task_name, Task) else None
-    task_name = task_obj.name if task_obj is not None else task_name
+    task_obj, task_name = hclm_config.task_object(task_name, config)
     run_dir = Path(run_dir)
     results_path = checkpoints.results_path(run_dir, resume, RESULTS_FILE)
     mgr = checkpoints.CheckpointManager(run_dir / "checkpoints",
@@ -441,6 +533,7 @@ def run_romannet(task_name: str | Task, config: RoManNetRunConfig, run_dir: str 
     n = test["episodes"]
     results = {
         "task": task_name, "method": METHOD, "preset": config.preset,
+        "task_settings": list(config.task_settings),
         "scale": presets.scale_of(config.preset), "pick_place_option_kind": "rl",
         "test_success_rate": test["success_rate"],
         "test_mean_episode_length": test["mean_episode_length"], "test_episodes": n,
