@@ -391,9 +391,19 @@ def table_generalization(runs, paper_scale: bool) -> list[str]:
         cells = " | ".join(_pct(cell[n]["success"]) if n in cell else "-"
                            for n in ADDITIONAL_BLOCKS)
         name = METHOD_NAMES.get(method, method)
-        src = f"ours{scene}" if paper_scale else f"{preset}, option {option}, CLIP {clip}{scene}"
+        src = (f"ours{scene}" if paper_scale else f"{preset}, option {option}, CLIP {clip}{scene}"
+               ) + _accelerators(cell.values())
         lines.append(f"| {task} | {name} | {src} | {cells} |")
     return lines
+
+
+def _accelerators(records) -> str:
+    """", on DEVICE[ and DEVICE]" for a row measured (in part) on an accelerator, so that a row
+    run on a GPU is told apart from the CPU rows beside it; "" for rows measured on CPUs."""
+    devices = sorted({str(r.get("device")) for r in records})
+    if all(d.startswith("cpu") for d in devices):
+        return ""
+    return ", on " + " and ".join(devices)
 
 
 LAYOUT_NOTE = ("Rows without a layout label use the default column drop, which throws more "

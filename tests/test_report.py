@@ -159,6 +159,13 @@ def test_report_keeps_pile_layout_rows_apart_and_labelled(tmp_path):
             "policy": "option", "n_additional": None,
             "settings": ["task.clutter.layout=pile", "task.clutter.n_additional=12"],
             "success_rate": 0.3, "mean_length": 8.5, "episodes": 100, "device": "cpu", **labels})
+    gpu = "gpu: NVIDIA H200 (x1)"  # a RoManNet run's evaluations (romannet_train.evaluate_run)
+    for k, rate in ((6, 0.0), (10, 0.0)):
+        _write(runs / "romannet-pile" / f"evaluate-clutter{k}.json",
+               {"task": task, "trained_on": task, "method": "romannet", "n_additional": k,
+                "task_settings": pile, "epoch": 1, "success_rate": rate,
+                "mean_episode_length": 11.7, "episodes": 100, "device": gpu,
+                **labels, "pick_place_option_kind": "rl"})
     out = tmp_path / "report.md"
     assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
     gen_cpu = out.read_text().split("## Generalization to more grey cubes below paper scale")[1]
@@ -166,7 +173,8 @@ def test_report_keeps_pile_layout_rows_apart_and_labelled(tmp_path):
     assert rows == [
         f"| {task} | HCLM | cpu, option bc, CLIP no | - | - | - | - | - | 65 |",
         f"| {task} | HCLM | cpu, option bc, CLIP no, pile layout | 50 | - | - | - | - | 25 |",
-        f"| {task} | Pick&Place-only | cpu, option bc, CLIP no, pile layout | 58 | - | - | 30 | - | - |"]
+        f"| {task} | Pick&Place-only | cpu, option bc, CLIP no, pile layout | 58 | - | - | 30 | - | - |",
+        f"| {task} | RoManNet | cpu, option rl, CLIP no, pile layout, on {gpu} | 0 | - | 0 | - | - | - |"]
     assert "pile layout" in gen_cpu.split("|")[0]  # the table's note says what the label means
 
 
