@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import json
 import os
 import time
 from pathlib import Path
@@ -46,7 +47,8 @@ from hclm_jax.env import tasks
 from hclm_jax.env.env import PUSH, Action, BatchedEnv, Env, EnvState
 from hclm_jax.env.task import Task
 from hclm_jax.networks.grconvnet import GRConvNetConfig
-from hclm_jax.training import checkpoints, hclm_config, interrupts, metrics as metrics_lib, presets, rollout
+from hclm_jax.training import checkpoints, hclm_config, interrupts, presets, rollout
+from hclm_jax.training import metrics as metrics_lib
 from hclm_jax.training import seeds as seeds_lib
 from hclm_jax.training.hrl_eval import _eval_metrics
 from hclm_jax.training.hrl_runtime import (FreshWorlds, _strip, can_update, dlan_to_env_pixel,
@@ -356,8 +358,6 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
       checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
       ValueError: n_additional or task settings with a Task object, n_additional on a clean task.
     """
-    import json
-
     root = checkpoints.checkpoint_root(Path(run_dir))
     results_file = root.parent / RESULTS_FILE
     if not results_file.exists():
