@@ -286,6 +286,17 @@ def test_small_preset_end_to_end(first_run):
     assert mgr.steps() == [1]
 
 
+@pytest.mark.slow
+def test_evaluate_run_at_another_batch_size_plays_the_same_episodes(first_run):
+    """One world at a time (``batch_size``, experiments.evaluate --batch-size) plays the same
+    greedy episodes as the run's two (slow: a second compile of the env and policy)."""
+    cfg, run_dir, _, _ = first_run
+    two = hrl_train.evaluate_run(run_dir, _task(), episodes=2)
+    one = hrl_train.evaluate_run(run_dir, _task(), episodes=2, batch_size=1)
+    assert (one["batch_size"], two["batch_size"]) == (1, cfg.num_envs)
+    assert (one["success"], one["length"]) == (two["success"], two["length"])
+
+
 def test_a_fractional_update_rate_spreads_the_updates(first_run, tmp_path):
     """``updates_per_step`` 0.25 at 2 worlds: one update every second batched env step
     (``updates_at``), so floor(T / 2) after T steps, where the first run's rate of 1 did one
@@ -391,11 +402,7 @@ def test_evaluate_run_reuses_the_saved_option(first_run, tmp_path):
     if out["epoch"] == saved["best_epoch"]:
         assert out["success"] == saved["test_success"][:2]
         assert out["length"] == saved["test_length"][:2]
-    # One world at a time (``batch_size``, experiments.evaluate --batch-size) plays the same
-    # greedy episodes as the run's two.
-    one = hrl_train.evaluate_run(run_dir, _task(), episodes=2, batch_size=1)
-    assert one["batch_size"] == 1 and out["batch_size"] == cfg.num_envs
-    assert (one["success"], one["length"]) == (out["success"], out["length"])
+    assert out["batch_size"] == cfg.num_envs
     with pytest.raises(ValueError, match="trained on"):
         hrl_train.evaluate_run(run_dir, "cluttered-packing-boxes", episodes=1)
     with pytest.raises(ValueError, match="n_additional"):
