@@ -279,6 +279,53 @@ def test_task_settings_reach_the_run_and_evaluate_finds_the_run(tmp_path, capsys
     assert "RoManNet run has no option" in capsys.readouterr().err
 
 
+def test_evaluation_task_and_saved_results_serve_both_run_kinds(tmp_path, capsys):
+    """``hclm_config.evaluation_task`` builds the evaluation's task for HCLM and RoManNet runs
+    alike (the run's settings, then n_additional, then the extra ones; a plain name stays a
+    name) and refuses what cannot apply; ``saved_results`` turns a missing, corrupt or foreign
+    results.json into a CheckpointError that says what to do, and ``experiments.evaluate``
+    prints it as one line."""
+    from experiments import evaluate
+    from hclm_jax.env import tasks
+    from hclm_jax.training import checkpoints, hclm_config, romannet_train as rt
+
+    name = "cluttered-place-red-in-green"
+    plain = rt.preset_config("small")
+    pile = dataclasses.replace(plain, task_settings=("task.clutter.layout=pile",))
+    default_cubes = tasks.default_config(name).clutter.n_additional
+    assert hclm_config.evaluation_task(name, plain) == (name, name, default_cubes, ())
+    task, got, cubes, settings = hclm_config.evaluation_task(
+        name, pile, 10, ("task.clutter.cover_prob=0.25",))
+    assert got == name and cubes == 10
+    assert settings == ("task.clutter.layout=pile", "task.clutter.cover_prob=0.25")
+    assert task.config.clutter.layout == "pile" and task.config.clutter.n_additional == 10
+    assert task.config.clutter.cover_prob == 0.25
+    obj = tasks.make(name)
+    assert hclm_config.evaluation_task(obj, pile) == (obj, name, None, pile.task_settings)
+    with pytest.raises(ValueError, match="cluttered tasks only"):
+        hclm_config.evaluation_task("place-red-in-green", plain, 8)
+    with pytest.raises(ValueError, match="Task object"):
+        hclm_config.evaluation_task(obj, plain, 8)
+
+    run = tmp_path / "run"
+    checkpoints.CheckpointManager(run / "checkpoints", {"task": name, **plain.checkpoint_config()})
+    with pytest.raises(checkpoints.CheckpointError, match="is missing.*--resume"):
+        hclm_config.saved_results(run, "RoManNet")
+    (run / "results.json").write_text('{"task": "cluttered-place-red-in-gr')
+    with pytest.raises(checkpoints.CheckpointError, match="is corrupt.*--resume"):
+        hclm_config.saved_results(run, "RoManNet")
+    capsys.readouterr()
+    assert evaluate.main(["--task", name, "--checkpoint", str(run)]) == 1
+    err = capsys.readouterr().err
+    assert "results.json is corrupt" in err and len(err.splitlines()) == 1
+    (run / "results.json").write_text("[1, 2]")
+    with pytest.raises(checkpoints.CheckpointError, match="does not name the run's task"):
+        hclm_config.saved_results(run, "HCLM")
+    (run / "results.json").write_text(json.dumps({"task": name}))
+    root, saved = hclm_config.saved_results(run / "checkpoints", "RoManNet")
+    assert root == run / "checkpoints" and saved == {"task": name}
+
+
 def test_report_labels_romannet_runs_as_rl(tmp_path):
     from experiments import report
 

@@ -255,6 +255,76 @@ def task_config(task_name: str, config: HCLMConfig, n_additional: int | None = N
     return overrides.apply({"task": cfg}, list(extra_settings))["task"]
 
 
+def evaluation_task(task_name, config, n_additional: int | None = None, task_settings=()
+                    ) -> tuple:
+    """The task that an evaluation of a saved run plays, built in one place for HCLM-family and
+    RoManNet runs (``hrl_eval.evaluate_run``, ``romannet_train.evaluate_run``).
+
+    Args:
+      task_name: a task name, or a ``Task`` object (then ``n_additional`` and ``task_settings``
+        must be empty: the object comes configured already).
+      config: the run's config (any with a ``task_settings`` field).
+      n_additional: grey cubes (``ClutterConfig.n_additional``; None: the task's default).
+      task_settings: more ``task.KEY=VALUE`` settings, after the run's own and ``n_additional``.
+    Returns:
+      (task: the ``Task`` to build the env with, or the name when nothing changes the
+      registered task; its name; grey cubes in the scene (0 on a clean task, None for a Task
+      object); every task setting of the evaluation: the run's, then ``task_settings``).
+    Raises:
+      ValueError: ``n_additional`` or ``task_settings`` with a Task object, ``n_additional`` on
+        a clean task, or a setting the task's config cannot take (``task_config``).
+    """
+    from hclm_jax.env.task import Task
+
+    settings = (*config.task_settings, *task_settings)
+    if isinstance(task_name, Task):
+        if n_additional is not None or task_settings:
+            raise ValueError("n_additional and task_settings apply to a task given by name; a "
+                             "Task object comes configured already (build it with them, or pass "
+                             "the name)")
+        return task_name, task_name.name, None, settings
+    cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
+    if n_additional is not None and not cluttered:
+        raise ValueError(f"n_additional (grey cubes) applies to cluttered tasks only, got "
+                         f"{task_name!r}: pass a cluttered-* task or leave --n-additional out")
+    task_cfg = task_config(task_name, config, n_additional, task_settings)
+    plain = n_additional is None and not settings
+    task = task_name if plain else tasks.make(task_name, task_cfg)
+    return task, task_name, int(task_cfg.clutter.n_additional) if cluttered else 0, settings
+
+
+def saved_results(run_dir, kind: str, contents: str = "") -> tuple:
+    """(checkpoint root, the parsed ``results.json``) of a finished run of ``kind`` (e.g.
+    "HCLM", "RoManNet"), for evaluating it.
+
+    ``contents`` says what the file gives the evaluation (it goes into the error message).
+    Raises:
+      checkpoints.CheckpointError: no checkpoint, or results.json missing or not valid JSON,
+        with what to do.
+    """
+    import json
+    from pathlib import Path
+
+    root = checkpoints.checkpoint_root(Path(run_dir))
+    path = root.parent / RESULTS_FILE
+    why = f" (its results.json {contents})" if contents else ""
+    if not path.exists():
+        raise checkpoints.CheckpointError(
+            f"{path} is missing: evaluate a finished {kind} run{why}, or finish it with --resume")
+    try:
+        saved = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise checkpoints.CheckpointError(
+            f"{path} is corrupt ({e}): restore it from a copy, or rerun the run's training "
+            "command with --resume, which tests the run again and rewrites the file") from e
+    if not isinstance(saved, dict) or "task" not in saved:
+        raise checkpoints.CheckpointError(
+            f"{path} does not name the run's task, so it is not a finished {kind} run's "
+            "results file: restore it from a copy, or rerun the run's training command with "
+            "--resume, which tests the run again and rewrites the file")
+    return root, saved
+
+
 def task_object(task_name, config) -> tuple:
     """(the Task to build a run's env with, or None for the registered task by name; the task's
     name) of ``task_name`` (a name or a ``Task``) under ``config.task_settings`` (an

@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import os
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -25,9 +23,9 @@ from hclm_jax.networks import dlan as dlan_lib
 from hclm_jax.training import checkpoints
 from hclm_jax.training import seeds as seeds_lib
 
-from hclm_jax.training.hclm_config import (BEST_METRIC, ORACLE, RESULTS_FILE, HCLMConfig,
-                                           clean_task_name, config_from_checkpoint, method_name,
-                                           task_config)
+from hclm_jax.training.hclm_config import (BEST_METRIC, ORACLE, HCLMConfig, clean_task_name,
+                                           config_from_checkpoint, evaluation_task, method_name,
+                                           saved_results)
 from hclm_jax.training.hrl_runtime import Array, _resolve_pick_place, _runtime_for, _Runtime
 
 # -- evaluation ------------------------------------------------------------------------------------
@@ -167,13 +165,7 @@ def load_run(run_dir: str | os.PathLike, task_name: str | None = None, step: int
       checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
       ValueError: ``task_name`` has another clean task.
     """
-    root = checkpoints.checkpoint_root(Path(run_dir))
-    results_path = root.parent / RESULTS_FILE
-    if not results_path.exists():
-        raise checkpoints.CheckpointError(
-            f"{results_path} is missing: evaluate a finished HCLM run (its results.json names "
-            "the task and the pick&place option), or finish it with --resume")
-    saved = json.loads(results_path.read_text())
+    root, saved = saved_results(run_dir, "HCLM", "names the task and the pick&place option")
     task_name = task_name or saved["task"]
     if clean_task_name(task_name) != clean_task_name(saved["task"]):
         raise ValueError(f"{run_dir} was trained on {saved['task']!r}; its option cannot run "
@@ -217,30 +209,18 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
     Raises:
       checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
     """
-    from hclm_jax.env import tasks
-
     task_obj = task_name if isinstance(task_name, Task) else None
     state, config, meta, task_name, policy, option = load_run(
         run_dir, task_obj.name if task_obj is not None else task_name, step)
-    cluttered = task_name.startswith(tasks.CLUTTERED_PREFIX)
-    if n_additional is not None and (task_obj is not None or not cluttered):
-        raise ValueError("n_additional applies to named cluttered tasks only")
-    if task_settings and task_obj is not None:
-        raise ValueError("task_settings apply to a task given by name, not to a Task object")
-    scene_settings = (*config.task_settings, *task_settings)
-    if task_obj is not None:
-        task, n_cubes = task_obj, None
-    else:  # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
-        task_cfg = task_config(task_name, config, n_additional, task_settings)
-        plain = n_additional is None and not scene_settings
-        task = task_name if plain else tasks.make(task_name, task_cfg)
-        n_cubes = int(task_cfg.clutter.n_additional) if cluttered else 0
+    # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
+    task, task_name, n_cubes, scene_settings = evaluation_task(
+        task_obj if task_obj is not None else task_name, config, n_additional, task_settings)
     if batch_size is not None:
         config = dataclasses.replace(config, num_envs=int(batch_size))
     rt = _runtime_for(task, config, policy)
     split_seeds = (seeds_lib.test_seeds if split == "test" else seeds_lib.validation_seeds)(episodes)
     ev = evaluate(rt, state.variables, split_seeds)
-    saved = json.loads((checkpoints.checkpoint_root(Path(run_dir)).parent / RESULTS_FILE).read_text())
+    _, saved = saved_results(run_dir, "HCLM")
     labels = {k: saved.get(k) for k in ("preset", "scale", "pick_place_option_kind",
                                         "clip_weights_used")}
     return {"task": task_name, "trained_on": saved["task"], "method": method_name(config, option),

@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-import json
 import os
 import time
 from pathlib import Path
@@ -358,26 +357,13 @@ def evaluate_run(run_dir: str | os.PathLike, task_name: str | Task | None = None
       checkpoints.CheckpointError: no or a corrupt checkpoint, or no results.json.
       ValueError: n_additional or task settings with a Task object, n_additional on a clean task.
     """
-    root = checkpoints.checkpoint_root(Path(run_dir))
-    results_file = root.parent / RESULTS_FILE
-    if not results_file.exists():
-        raise checkpoints.CheckpointError(
-            f"{results_file} is missing: evaluate a finished RoManNet run, or finish it with "
-            "--resume")
-    saved = json.loads(results_file.read_text())
+    root, saved = hclm_config.saved_results(run_dir, "RoManNet")
     config = config_from_checkpoint(root)
-    task_obj = task_name if isinstance(task_name, Task) else None
-    if task_obj is not None and (n_additional is not None or task_settings):
-        raise ValueError("n_additional and task_settings apply to a task given by name")
-    name = task_obj.name if task_obj is not None else (task_name or saved["task"])
-    settings = (*config.task_settings, *task_settings)
-    if task_obj is not None:
-        task, n_cubes = task_obj, None
-    else:  # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
-        task_cfg = hclm_config.task_config(name, config, n_additional, task_settings)
-        task = tasks.make(name, task_cfg)
-        n_cubes = (int(task_cfg.clutter.n_additional)
-                   if name.startswith(tasks.CLUTTERED_PREFIX) else 0)
+    if task_name is None:
+        task_name = saved["task"]
+    # the run's own task settings (e.g. the pile layout), n_additional, the extra ones
+    task, name, n_cubes, settings = hclm_config.evaluation_task(task_name, config, n_additional,
+                                                                task_settings)
     b = int(batch_size or config.num_envs)
     run_cfg = dataclasses.replace(config, num_envs=b, task_settings=(), replay=dataclasses.replace(
         config.replay, buffer_size=max(config.replay.buffer_size, b)))
