@@ -89,6 +89,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.task not in tasks.names():
         p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(tasks.names())}")
+    if args.n_additional is not None:
+        from hclm_jax.env.tasks.clutter import N_ADDITIONAL_RANGE
+
+        low, high = N_ADDITIONAL_RANGE
+        if not args.task.startswith(tasks.CLUTTERED_PREFIX):
+            p.error(f"--n-additional applies to cluttered tasks only; {args.task!r} has no grey "
+                    f"cubes (pass cluttered-{args.task} or leave --n-additional out)")
+        if not low <= args.n_additional <= high:
+            p.error(f"--n-additional must be {low}..{high} grey cubes (the paper's range), got "
+                    f"{args.n_additional}")
     if args.step not in ("best", "latest"):
         try:
             args.step = int(args.step)
@@ -114,12 +124,6 @@ def main(argv=None) -> int:
 
     if romannet_train.is_romannet_checkpoint(args.checkpoint):
         return _evaluate_hclm(args, romannet=True)
-    if args.n_additional is not None:
-        from hclm_jax.env import tasks
-
-        if not args.task.startswith(tasks.CLUTTERED_PREFIX):
-            print("error: --n-additional applies to cluttered tasks only", file=sys.stderr)
-            return 2
     try:  # a BC run of any method: transporter, two-stream or romannet-bc; every seed of it
         loaded, config = romannet_bc_train.load_bc_agents(args.checkpoint, args.step)
     except checkpoints.CheckpointError as e:

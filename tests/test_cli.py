@@ -100,3 +100,21 @@ def test_seeds_reach_the_hclm_config_and_are_checked(capsys):
         with pytest.raises(SystemExit):
             train.parse_args(base + bad)
         assert "--seed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("task,count,message", [
+    ("cluttered-place-red-in-green", "99", "--n-additional must be 6..16 grey cubes"),
+    ("cluttered-place-red-in-green", "5", "--n-additional must be 6..16 grey cubes"),
+    ("place-red-in-green", "8", "pass cluttered-place-red-in-green or leave --n-additional out"),
+])
+def test_evaluate_refuses_a_bad_cube_count_while_parsing(task, count, message, tmp_path, capsys):
+    """``experiments.evaluate --n-additional`` outside the paper's 6..16, or on a clean task, is
+    one usage line (exit 2) before any checkpoint is read, for every kind of run."""
+    from experiments import evaluate
+
+    with pytest.raises(SystemExit) as e:
+        evaluate.parse_args(["--task", task, "--checkpoint", str(tmp_path / "none"),
+                             "--n-additional", count])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
