@@ -6,6 +6,7 @@
     python -m experiments.bench --what devices [--devices 1,2,4] [--batch-sizes 4] [--blocks 12]
     python -m experiments.bench --what train [--presets cpu,default] [--algorithms
         bc-transporter,bc-two-stream,hclm] [--online-rotations touched,all] [--iters 3]
+        [--tasks cluttered | --reproject FILE [--tasks ...]]
     ... --what env|oracle [--set KEY=VALUE ...] [--list-settings]
 
 ``--what env``: primitives/s (one primitive = push or pick&place, settling and the heightmap of
@@ -382,6 +383,22 @@ def bench_oracle(task_names, episodes: int, batch_size: int, out, roots=None,
     return rows
 
 
+def _train_tasks(p, text, default_all: bool) -> list[str]:
+    """``--tasks`` of ``--what train``: cluttered task names, or "cluttered" for all six; none
+    given: all six with ``--reproject``, else none."""
+    from hclm_jax.env import tasks
+
+    cluttered = [t for t in tasks.names() if t.startswith(tasks.CLUTTERED_PREFIX)]
+    if text is None:
+        return cluttered if default_all else []
+    names = cluttered if text == "cluttered" else [t for t in text.split(",") if t]
+    bad = [t for t in names if t not in cluttered]
+    if bad or not names:
+        p.error(f"--tasks for --what train takes cluttered tasks ({', '.join(cluttered)}) or "
+                f"'cluttered'; got {text!r}")
+    return names
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--what", choices=["env", "oracle", "train", "devices"], default="env",
@@ -398,7 +415,14 @@ def main(argv=None):
     p.add_argument("--timestep", type=float, default=None,
                    help="physics timestep in s (default: SceneConfig's 0.005; contact solref >= 2 dt)")
     p.add_argument("--tasks", default=None,
-                   help="--what oracle: comma-separated task names (default: all twelve)")
+                   help="--what oracle: comma-separated task names (default: all twelve); "
+                        "--what train: also project each HCLM row's protocol per cluttered task "
+                        "from its episode lengths (bench_train.task_lengths; 'cluttered': all "
+                        "six)")
+    p.add_argument("--reproject", default=None, metavar="FILE",
+                   help="--what train: print the per-task projections (--tasks, default all "
+                        "six cluttered tasks) of the HCLM rows of an earlier --what train "
+                        "JSON-lines file, e.g. a GPU's measured rates; compiles nothing")
     p.add_argument("--episodes", type=int, default=100, help="--what oracle: test episodes per task")
     p.add_argument("--batch-size", type=int, default=100, help="--what oracle: episodes run at once")
     p.add_argument("--presets", default="cpu,default", help="--what train: presets (cpu,default)")
@@ -477,11 +501,19 @@ def main(argv=None):
                     "in [0, --push-share], --env-steps-per-s > 0 and --iters >= 0")
         if args.profile is not None and args.iters == 0:
             p.error("--profile traces timed updates: give --iters > 0")
+        train_tasks = _train_tasks(p, args.tasks, args.reproject is not None)
+        if args.reproject is not None:
+            try:
+                bt.reproject(args.reproject, train_tasks, args.out, _record, share=share,
+                             env_steps_per_s=rate)
+            except (OSError, ValueError) as e:
+                p.error(f"--reproject: {e}")
+            return
         _runtime().enable_compilation_cache()
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
                profile=args.profile, act_chunks=chunks, correlations=corrs,
-               bootstrap_share=boot_share)
+               bootstrap_share=boot_share, tasks=train_tasks)
         return
     if args.what == "devices":
         import jax

@@ -35,7 +35,12 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
   out cuDNN's convolutions), so run the FLOP projection on a CPU;
 - with ``--iters N > 0``, the same protocol from the rates measured on this device
   (``measured_projection``: ``measured_*`` fields, the printed "dev min"), which on a GPU is
-  the number to read.
+  the number to read;
+- with ``--tasks``, each HCLM row's protocol again for each cluttered task named, from that
+  task's episode lengths instead of ``EPISODE_LENGTH`` (``task_lengths``: training from the
+  task's oracle, validation and test between the paper's HCLM length and the step limit;
+  ``by_task``); ``--reproject FILE`` does the same for the HCLM rows of an earlier run's JSON
+  lines (a GPU's measured rates), compiling nothing (``reproject``).
 
 Rows are printed and appended as JSON lines to ``--out`` (``"what": "train"``). The default
 preset's update compiles in minutes on a 2-core CPU and runs at about one update per minute
@@ -122,6 +127,15 @@ BOOTSTRAP_SHARE = 0.25
 # about half push (fewer need push maps: exploring pushes need none); greedy validation pushed
 # in 5 % to 100 % of its steps across our cpu-preset runs (docs/results.md).
 ACT_PUSH_SHARE = 0.5
+# Per-task episode lengths (``task_lengths``, ``--tasks``). Each cluttered task's scripted oracle:
+# mean episode length on the 100 test seeds at batch 100, one H200 (2026-12-16,
+# ../shared/gpu/h200-2026-12-16.md; cluttered-block-stacking was not measured there).
+ORACLE_LENGTHS = {"cluttered-block-insertion": 1.00, "cluttered-place-red-in-green": 2.14,
+                  "cluttered-align-box-corner": 1.05, "cluttered-stack-block-pyramid": 19.16,
+                  "cluttered-packing-boxes": 6.12}
+# Training draws the high level uniformly (paper IV-F: epsilon 1 for the high level), so half its
+# steps push.
+TRAIN_PUSH_SHARE = 0.5
 
 
 # XLA:GPU's cost analysis leaves out the convolutions it hands to cuDNN (custom calls): one H200
@@ -494,10 +508,121 @@ def _every_maps_gflop(config, state, batch, epoch) -> float:
     return xla_analysis(_compile(every_update, state, batch, epoch)[0])["gflop"]
 
 
+def task_lengths(task: str) -> dict:
+    """Episode lengths (env steps) of ``task``'s HCLM protocol for ``--tasks``.
+
+    - ``train``: min(step limit, oracle length / (1 - ``TRAIN_PUSH_SHARE``)): the uniform high
+      level picks&places as the oracle does (``ORACLE_LENGTHS``; a BC option at paper scale
+      solves 99 % of a clean task) and a push is assumed to advance nothing; the step limit
+      where the oracle's length is not measured. cluttered-place-red-in-green: 4.28, against
+      the measured 2.7 and 3.9 (epochs 1 and 2 of the default preset with the oracle on one
+      H200, session 27) and 4.2-4.75 (cpu preset, BC option, sessions 23 and 27).
+    - ``eval_low``: the paper's HCLM mean length on the task (Table II): a trained greedy high
+      level; ``eval_high``: the step limit, what an untrained greedy high level takes when it
+      pushes to the limit (11.3 of 12 in the H200 run's two validations).
+    """
+    from experiments.report import PAPER_TABLE_II
+    from hclm_jax.env import tasks
+
+    limit = float(tasks.make(task).max_steps)
+    oracle = ORACLE_LENGTHS.get(task)
+    train = limit if oracle is None else min(limit, oracle / (1.0 - TRAIN_PUSH_SHARE))
+    return {"train": train, "eval_low": float(PAPER_TABLE_II["hclm"][task][1]),
+            "eval_high": limit, "oracle": oracle, "step_limit": limit}
+
+
+def hclm_protocol(row: dict, config, train_len: float, eval_len: float,
+                  assumptions: dict) -> dict:
+    """``projection`` and ``measured_projection`` fields of ``config``'s (an ``HCLMConfig``)
+    protocol for ``row`` (a ``bench_hclm`` row: its FLOPs, acting GFLOP and measured rates) with
+    training episodes of ``train_len`` steps and validation and test episodes of ``eval_len``.
+    ``assumptions`` must hold the share."""
+    hc, w = config.hrl, config.num_envs
+    act = chunked_acting_gflops(row, w, hc.act_chunk)
+    # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
+    phases = ([(hc.epochs * hc.episodes_per_epoch, train_len, w)]
+              + [(hc.validation_episodes, eval_len, w)] * hc.epochs
+              + [(hc.test_episodes, eval_len, w)])
+    updates = hc.epochs * hc.episodes_per_epoch * train_len * hc.updates_per_step
+    out = projection(row["gflop"], updates, phases, act, **assumptions)
+    out.update(measured_projection({**row, **out}, hc.act_chunk))
+    return out
+
+
+def by_task(row: dict, tasks_, assumptions: dict) -> dict:
+    """{task: lengths (``task_lengths``) and the protocol's minutes at both validation lengths:
+    ``h100_min_low``/``_high`` from FLOPs (only where this row's FLOPs count every
+    convolution) and ``dev_min_low``/``_high`` from the row's measured rates (with
+    ``--iters`` > 0)} of an HCLM row, ``row["preset"]``'s config."""
+    config = hrl_train.preset_config(row["preset"])
+    assumptions = _row_share(assumptions, default_share("hclm", row["push_maps"]))
+    out = {}
+    for task in tasks_:
+        lengths = task_lengths(task)
+        cell = dict(lengths)
+        for end in ("low", "high"):
+            proj = hclm_protocol(row, config, lengths["train"], lengths[f"eval_{end}"],
+                                 assumptions)
+            if row.get("flops_counted", flops_counted()):
+                cell[f"h100_min_{end}"] = proj["projected_total_min"]
+            if "measured_total_min" in proj:
+                cell[f"dev_min_{end}"] = proj["measured_total_min"]
+            cell[f"updates_{end}"] = proj["projected_updates"]
+        out[task] = cell
+    return out
+
+
+def print_by_task(row: dict) -> None:
+    print("    per task: train / validation episode lengths (low: the paper's HCLM, high: the "
+          "step limit) -> H100 min (FLOPs) and dev min (measured rates), low-high")
+    for task, c in row["by_task"].items():
+        h100 = (f"{c['h100_min_low']:.1f}-{c['h100_min_high']:.1f}" if "h100_min_low" in c
+                else "-")
+        dev = f"{c['dev_min_low']:.1f}-{c['dev_min_high']:.1f}" if "dev_min_low" in c else "-"
+        print(f"    {task:<31} {c['train']:5.2f} / {c['eval_low']:5.2f}-{c['eval_high']:5.2f}"
+              f"  H100 {h100:>11}  dev {dev:>11}")
+
+
+def reproject(path, tasks_, out=None, record=None, *, share: float | None = None,
+              peak_tflops: float = H100_PEAK_TFLOPS,
+              env_steps_per_s: float | None = None) -> list[dict]:
+    """Per-task projections (``by_task``) of the HCLM rows of an earlier ``--what train`` JSON-
+    lines file (e.g. one a GPU wrote), compiling nothing: the rows' measured rates and, where
+    they were counted on a CPU, FLOPs. Rows are printed and, with ``out``, appended with
+    ``"reprojected_from"``. Raises ValueError for a file without HCLM rows."""
+    import json
+
+    assumptions = {"share": share, "peak_tflops": peak_tflops, "env_steps_per_s": env_steps_per_s}
+    rows = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}:{n} is not a JSON line ({e})") from e
+        if row.get("what") != "train" or row.get("algorithm") != "hclm" or "gflop" not in row:
+            continue
+        # JSON made act_chunk keys strings
+        row["act_decisions_per_s"] = {int(k): v for k, v in
+                                      (row.get("act_decisions_per_s") or {}).items()}
+        row = {**row, "by_task": by_task(row, tasks_, assumptions), "reprojected_from": str(path)}
+        print(f"hclm {row['preset']} {row.get('online_rotations')}:{row['push_maps']} "
+              f"({row.get('device', '?')}, {row.get('updates_per_s') or '-'} updates/s)")
+        print_by_task(row)
+        rows.append(row)
+        if record is not None:
+            record(out, row)
+    if not rows:
+        raise ValueError(f"{path} holds no HCLM row of --what train")
+    return rows
+
+
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
                push_maps: str | None = None, push_share: float = PUSH_SHARE,
-               profile=None, act_chunks=None, bootstrap_share: float = BOOTSTRAP_SHARE) -> dict:
-    """One HCLM row. With ``push_maps="push-transitions"`` the update runs its transitions in
+               profile=None, act_chunks=None, bootstrap_share: float = BOOTSTRAP_SHARE,
+               tasks_=()) -> dict:
+    """One HCLM row (with ``tasks_``, also its per-task projections, ``by_task``). With ``push_maps="push-transitions"`` the update runs its transitions in
     turn (``jax.lax.map``, a ``lax.cond`` each), whose FLOPs XLA's analysis of the compiled
     program does not weigh by how often each branch runs; the row's ``gflop`` is then the
     expected cost at ``push_share`` push transitions: the every-transition-maps update's FLOPs
@@ -557,16 +682,11 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     row.update(acting_gflops(tc, option))
     if iters > 0:
         row.update(acting_rate(config, option, iters, act_chunks))
-    n, w = EPISODE_LENGTH, config.num_envs
-    act = chunked_acting_gflops(row, w, hc.act_chunk)
-    # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
-    phases = ([(hc.epochs * hc.episodes_per_epoch, n, w)]
-              + [(hc.validation_episodes, n, w)] * hc.epochs + [(hc.test_episodes, n, w)])
-    updates = hc.epochs * hc.episodes_per_epoch * n * hc.updates_per_step
     assumptions = _row_share(assumptions, default_share("hclm", push_maps))
     row["share"] = assumptions["share"]
-    row.update(projection(row["gflop"], updates, phases, act, **assumptions))
-    row.update(measured_projection(row, hc.act_chunk))
+    row.update(hclm_protocol(row, config, EPISODE_LENGTH, EPISODE_LENGTH, assumptions))
+    if tasks_:
+        row["by_task"] = by_task({**row, "flops_counted": flops_counted()}, tasks_, assumptions)
     row["protocol"] = (f"{hc.epochs} epochs x {hc.episodes_per_epoch} episodes, "
                        f"{hc.validation_episodes} validation per epoch, {hc.test_episodes} test, "
                        f"{hc.updates_per_step} update(s) per env step at batch {b}, "
@@ -578,7 +698,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float | None = None,
         push_maps=(None,), push_share: float = PUSH_SHARE,
         record=None, profile=None, act_chunks=None, correlations=(None,),
-        bootstrap_share: float = BOOTSTRAP_SHARE) -> list[dict]:
+        bootstrap_share: float = BOOTSTRAP_SHARE, tasks=()) -> list[dict]:
     """Bench rows for every (algorithm, preset[, HCLM: online-rotations mode and push-maps mode;
     BC: correlation; None is the preset's own]); see the module doc. ``profile``: a directory
     for a Perfetto trace of two more updates of each row (``--iters`` > 0), one subdirectory
@@ -603,7 +723,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                 try:
                     if alg == "hclm":
                         row = bench_hclm(preset, mode, iters, assumptions, variant, push_share,
-                                         profile, act_chunks, bootstrap_share)
+                                         profile, act_chunks, bootstrap_share, tasks)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
                                        profile, correlation=variant)
@@ -623,6 +743,8 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                             f"{c}: {r:.2f}" for c, r in row["act_decisions_per_s"].items()))
                     for c, msg in row.get("act_errors", {}).items():
                         print(f"    acting with act_chunk {c} failed: {msg}")
+                    if row.get("by_task"):
+                        print_by_task(row)
                 row.update(device=device, flops_counted=flops_counted(), assumptions={
                     **assumptions, "share": row.pop("share", share),
                     "episode_length_hclm": EPISODE_LENGTH,

@@ -12,7 +12,7 @@ from hclm_jax.training import hrl_train
 @pytest.fixture(scope="module")
 def hclm_rows():
     return bench_train.run(["small"], ["hclm"], ["touched", "all"], iters=0, out=None,
-                           push_maps=["batch"])
+                           push_maps=["batch"], tasks=["cluttered-block-insertion"])
 
 
 def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
@@ -21,6 +21,9 @@ def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
         assert row["gflop"] > 0 and row["temp_gb"] > 0 and row["compile_s"] > 0
         assert row["projected_total_min"] > 0
         assert row["assumptions"]["share"] == bench_train.H100_SHARE["hclm:batch"]
+        # --tasks: this CPU counts FLOPs, so each task gets FLOP minutes; no rate was timed
+        cell = row["by_task"]["cluttered-block-insertion"]
+        assert 0 < cell["h100_min_low"] < cell["h100_min_high"] and "dev_min_low" not in cell
         json.dumps(row)
 
 
@@ -206,3 +209,58 @@ def test_timed_updates_can_be_profiled(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--iters", "0", "--profile", str(tmp_path)])
     assert "give --iters > 0" in capsys.readouterr().err
+
+
+def test_task_lengths_follow_the_oracle_and_the_step_limit():
+    """Training length: the oracle's over the uniform high level's pick&place share, capped at
+    the step limit (the limit where no oracle length is measured); validation: the paper's HCLM
+    length to the step limit."""
+    from experiments.report import PAPER_TABLE_II
+
+    cprg = bench_train.task_lengths("cluttered-place-red-in-green")
+    assert cprg["train"] == pytest.approx(2.14 / (1 - bench_train.TRAIN_PUSH_SHARE))
+    assert (cprg["eval_low"], cprg["eval_high"]) == (
+        PAPER_TABLE_II["hclm"]["cluttered-place-red-in-green"][1], 12.0)
+    assert bench_train.task_lengths("cluttered-stack-block-pyramid")["train"] == 20.0  # capped
+    stacking = bench_train.task_lengths("cluttered-block-stacking")  # no oracle length measured
+    assert stacking["oracle"] is None and stacking["train"] == stacking["step_limit"] == 20.0
+
+
+def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsys):
+    """``--reproject FILE``: a saved GPU row's measured rates give each task's protocol minutes,
+    updates = epochs x episodes x training length, with the acting at the saved (string-keyed)
+    rate; no FLOP minutes from a GPU row; a file without HCLM rows is a usage error."""
+    cfg = hrl_train.preset_config("default")
+    hc = cfg.hrl
+    row = {"what": "train", "algorithm": "hclm", "preset": "default", "push_maps": "needed",
+           "gflop": 500.0, "updates_per_s": 10.0, "act_gflop_dlan": 50.0, "act_gflop_high": 1.0,
+           "act_gflop_option": 10.0, "act_decisions_per_s": {str(hc.act_chunk): 200.0},
+           "flops_counted": False, "device": "gpu: test"}
+    path = tmp_path / "rows.jsonl"
+    path.write_text(json.dumps({"what": "env"}) + "\n" + json.dumps(row) + "\n")
+    out = tmp_path / "out.jsonl"
+    bench.main(["--what", "train", "--reproject", str(path), "--tasks",
+                "cluttered-block-insertion,cluttered-packing-boxes", "--out", str(out)])
+    (saved,) = [json.loads(x) for x in out.read_text().splitlines()]
+    assert set(saved["by_task"]) == {"cluttered-block-insertion", "cluttered-packing-boxes"}
+    for task, cell in saved["by_task"].items():
+        lengths = bench_train.task_lengths(task)
+        updates = hc.epochs * hc.episodes_per_epoch * lengths["train"] * hc.updates_per_step
+        assert cell["updates_low"] == cell["updates_high"] == pytest.approx(updates)
+        assert "h100_min_low" not in cell and cell["dev_min_low"] < cell["dev_min_high"]
+        world_steps = updates / hc.updates_per_step + (
+            hc.epochs * hc.validation_episodes + hc.test_episodes) * lengths["eval_low"]
+        env_s = sum(bench_train.env_phase_seconds(e, n, cfg.num_envs) for e, n in (
+            [(hc.epochs * hc.episodes_per_epoch, lengths["train"])]
+            + [(hc.validation_episodes, lengths["eval_low"])] * hc.epochs
+            + [(hc.test_episodes, lengths["eval_low"])]))
+        assert cell["dev_min_low"] == pytest.approx(
+            (updates / 10.0 + world_steps / 200.0 + env_s) / 60)
+    assert "cluttered-packing-boxes" in capsys.readouterr().out
+    path.write_text(json.dumps({"what": "env"}) + "\n")
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--reproject", str(path)])
+    assert "holds no HCLM row" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--reproject", str(path), "--tasks", "block-insertion"])
+    assert "takes cluttered tasks" in capsys.readouterr().err
