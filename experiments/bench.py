@@ -449,6 +449,11 @@ def main(argv=None):
                         "each update's share measured on one H200: HCLM 0.29 with push maps "
                         "batch, 0.077 push-transitions; BC with the fft correlation 0.185 Transporter, "
                         "0.090 two-stream, with conv 0.046-0.048)")
+    p.add_argument("--replay-batches", default="preset",
+                   help="--what train: HCLM replay batch sizes (preset: the preset's own, 8 at "
+                        "default); each row's updates per env step are scaled to sample as many "
+                        "transitions per world-step (bench_train.scaled_batch), e.g. "
+                        "preset,16,32 on a GPU")
     p.add_argument("--act-chunks", default="preset,0",
                    help="--what train: the HRLConfig.act_chunk values whose HCLM acting is "
                         "timed (preset: the preset's own; 0: every network on every world, "
@@ -486,6 +491,7 @@ def main(argv=None):
                 args.push_maps, ("preset", "push-transitions", "batch", "needed"),
                 "--push-maps")]
             chunks = bt.parse_chunks(args.act_chunks)
+            batches = bt.parse_batches(args.replay_batches)
             corrs = [None if c == "preset" else c for c in bt.parse_list(
                 args.correlations, ("preset", "conv", "fft"), "--correlations")]
         except ValueError as e:
@@ -513,7 +519,7 @@ def main(argv=None):
         bt.run(presets, algs, modes, args.iters, args.out, share=share,
                env_steps_per_s=rate, push_maps=maps, push_share=push_share, record=_record,
                profile=args.profile, act_chunks=chunks, correlations=corrs,
-               bootstrap_share=boot_share, tasks=train_tasks)
+               bootstrap_share=boot_share, tasks=train_tasks, replay_batches=batches)
         return
     if args.what == "devices":
         import jax

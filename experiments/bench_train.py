@@ -531,6 +531,25 @@ def task_lengths(task: str) -> dict:
             "eval_high": limit, "oracle": oracle, "step_limit": limit}
 
 
+def scaled_batch(config, batch: int | None):
+    """``config`` (an ``HCLMConfig``) with replay batch ``batch`` and ``updates_per_step``
+    scaled by the preset's batch over ``batch``, so that the protocol samples as many
+    transitions per world-step (``samples_per_step`` = batch x updates_per_step, 8 at the
+    default preset) in fewer, larger updates: a larger batch on a GPU that one small update
+    leaves idle (session 27: 20.9 % of the peak at batch 8) is the lever ``--replay-batches``
+    measures (issue 12 item 5). The replay's ``min_size`` is raised to ``batch`` where it was
+    smaller. None or the preset's batch: ``config`` unchanged."""
+    hc = config.hrl
+    if batch is None or batch == hc.replay.batch_size:
+        return config
+    if not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"a replay batch must be a positive int, got {batch!r}")
+    replay = dataclasses.replace(hc.replay, batch_size=batch,
+                                 min_size=max(hc.replay.min_size, batch))
+    return hrl_train.with_hrl(config, replay=replay, updates_per_step=(
+        hc.updates_per_step * hc.replay.batch_size / batch))
+
+
 def hclm_protocol(row: dict, config, train_len: float, eval_len: float,
                   assumptions: dict) -> dict:
     """``projection`` and ``measured_projection`` fields of ``config``'s (an ``HCLMConfig``)
@@ -553,8 +572,9 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
     """{task: lengths (``task_lengths``) and the protocol's minutes at both validation lengths:
     ``h100_min_low``/``_high`` from FLOPs (only where this row's FLOPs count every
     convolution) and ``dev_min_low``/``_high`` from the row's measured rates (with
-    ``--iters`` > 0)} of an HCLM row, ``row["preset"]``'s config."""
-    config = hrl_train.preset_config(row["preset"])
+    ``--iters`` > 0)} of an HCLM row, ``row["preset"]``'s config at the row's replay batch
+    (``scaled_batch``: the same samples per world-step)."""
+    config = scaled_batch(hrl_train.preset_config(row["preset"]), row.get("batch"))
     assumptions = _row_share(assumptions, default_share("hclm", row["push_maps"]))
     out = {}
     for task in tasks_:
@@ -621,7 +641,7 @@ def reproject(path, tasks_, out=None, record=None, *, share: float | None = None
 def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict,
                push_maps: str | None = None, push_share: float = PUSH_SHARE,
                profile=None, act_chunks=None, bootstrap_share: float = BOOTSTRAP_SHARE,
-               tasks_=()) -> dict:
+               tasks_=(), replay_batch: int | None = None) -> dict:
     """One HCLM row (with ``tasks_``, also its per-task projections, ``by_task``). With ``push_maps="push-transitions"`` the update runs its transitions in
     turn (``jax.lax.map``, a ``lax.cond`` each), whose FLOPs XLA's analysis of the compiled
     program does not weigh by how often each branch runs; the row's ``gflop`` is then the
@@ -633,8 +653,10 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     maps, ``bootstrap_share`` for the target maps) times ``needed_row_gflops``, and updates/s
     are timed on 8 batches drawn at those shares (``_mixed_hrl_batches``). Memory, compile
     time and updates/s are the real update's. ``push_maps`` None: the preset's own
-    (``HRLConfig.push_maps``)."""
-    config = hrl_train.preset_config(preset)
+    (``HRLConfig.push_maps``). ``replay_batch``: the update at that replay batch with
+    ``updates_per_step`` scaled to keep the samples per world-step (``scaled_batch``); None:
+    the preset's batch."""
+    config = scaled_batch(hrl_train.preset_config(preset), replay_batch)
     config = hrl_train.with_hrl(config, online_rotations=online_rotations,
                                 push_maps=push_maps or config.hrl.push_maps)
     push_maps = config.hrl.push_maps
@@ -649,6 +671,7 @@ def bench_hclm(preset: str, online_rotations: str, iters: int, assumptions: dict
     compiled, lower_s, compile_s = _compile(update, state, batch, epoch)
     row = {"what": "train", "algorithm": "hclm", "preset": preset,
            "online_rotations": online_rotations, "push_maps": push_maps, "batch": b,
+           "updates_per_step": hc.updates_per_step, "samples_per_step": b * hc.updates_per_step,
            "n_rotations": tc.dlan.n_rotations, "image_shape": list(tc.dlan.image_shape),
            **xla_analysis(compiled), "lower_s": lower_s, "compile_s": compile_s}
     if push_maps == "push-transitions" and flops_counted():
@@ -698,9 +721,11 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
         peak_tflops: float = H100_PEAK_TFLOPS, env_steps_per_s: float | None = None,
         push_maps=(None,), push_share: float = PUSH_SHARE,
         record=None, profile=None, act_chunks=None, correlations=(None,),
-        bootstrap_share: float = BOOTSTRAP_SHARE, tasks=()) -> list[dict]:
-    """Bench rows for every (algorithm, preset[, HCLM: online-rotations mode and push-maps mode;
-    BC: correlation; None is the preset's own]); see the module doc. ``profile``: a directory
+        bootstrap_share: float = BOOTSTRAP_SHARE, tasks=(),
+        replay_batches=(None,)) -> list[dict]:
+    """Bench rows for every (algorithm, preset[, HCLM: online-rotations mode, push-maps mode
+    and replay batch (``scaled_batch``); BC: correlation; None is the preset's own]); see the
+    module doc. ``profile``: a directory
     for a Perfetto trace of two more updates of each row (``--iters`` > 0), one subdirectory
     per row."""
     assumptions = {"share": share, "peak_tflops": peak_tflops, "env_steps_per_s": env_steps_per_s}
@@ -715,15 +740,18 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
     rows = []
     for preset in presets:
         for alg in algorithms:
-            modes = ([(r, m) for r in online_rotations for m in push_maps] if alg == "hclm"
-                     else [("-", c) for c in correlations])
-            for mode, variant in modes:  # variant: HCLM's push-maps mode, BC's correlation
+            modes = ([(r, m, rb) for r in online_rotations for m in push_maps
+                      for rb in replay_batches] if alg == "hclm"
+                     else [("-", c, None) for c in correlations])
+            for mode, variant, rb in modes:  # variant: HCLM's push-maps mode, BC's correlation
                 label = (f"corr:{variant or 'preset'}" if alg != "hclm"
-                         else f"{mode}:{(variant or 'preset').split('-')[0]}")
+                         else f"{mode}:{(variant or 'preset').split('-')[0]}"
+                         + ("" if rb is None else f"/b{rb}"))
                 try:
                     if alg == "hclm":
                         row = bench_hclm(preset, mode, iters, assumptions, variant, push_share,
-                                         profile, act_chunks, bootstrap_share, tasks)
+                                         profile, act_chunks, bootstrap_share, tasks,
+                                         replay_batch=rb)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
                                        profile, correlation=variant)
@@ -779,6 +807,19 @@ def parse_chunks(text: str) -> list[int | None]:
             raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {t!r}")
     if not out:
         raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {text!r}")
+    return out
+
+
+def parse_batches(text: str) -> list[int | None]:
+    """``--replay-batches``: a comma-separated list of ``preset`` (None: the preset's own
+    replay batch) and counts >= 1. Raises ValueError naming the bad item."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    out = [None if t == "preset" else int(t) if t.isdigit() and int(t) >= 1 else t
+           for t in items]
+    bad = [t for t in out if isinstance(t, str)]
+    if not out or bad:
+        raise ValueError("--replay-batches must list 'preset' and batch sizes >= 1; got "
+                         f"{(bad[0] if bad else text)!r}")
     return out
 
 

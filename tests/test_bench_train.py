@@ -264,3 +264,51 @@ def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsy
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--reproject", str(path), "--tasks", "block-insertion"])
     assert "takes cluttered tasks" in capsys.readouterr().err
+
+
+def test_a_larger_replay_batch_keeps_the_samples_per_world_step(hclm_rows):
+    """``--replay-batches``: the update at twice the preset's batch costs about twice the FLOPs
+    and the protocol runs half as many updates, sampling as many transitions per world-step."""
+    (row,) = bench_train.run(["small"], ["hclm"], ["touched"], iters=0, out=None,
+                             push_maps=["batch"], replay_batches=[4],
+                             tasks=["cluttered-block-insertion"])
+    (base,) = [r for r in hclm_rows if r["online_rotations"] == "touched"]
+    assert (base["batch"], row["batch"]) == (2, 4)
+    assert row["samples_per_step"] == base["samples_per_step"] == 2 * base["updates_per_step"]
+    assert row["updates_per_step"] == pytest.approx(base["updates_per_step"] / 2)
+    assert row["projected_updates"] == pytest.approx(base["projected_updates"] / 2)
+    assert row["gflop"] == pytest.approx(2 * base["gflop"], rel=0.1)
+    assert row["projected_env_steps"] == base["projected_env_steps"]
+    # by_task reads the row's batch: half the updates per task too
+    cell, base_cell = (r["by_task"]["cluttered-block-insertion"] for r in (row, base))
+    assert cell["updates_low"] == pytest.approx(base_cell["updates_low"] / 2)
+    assert "at batch 4" in row["protocol"]
+
+
+def test_scaled_batch_and_its_list_are_checked():
+    cfg = hrl_train.preset_config("default")
+    assert bench_train.scaled_batch(cfg, None) is cfg and bench_train.scaled_batch(cfg, 8) is cfg
+    big = bench_train.scaled_batch(cfg, 32)
+    assert big.hrl.replay.batch_size == 32 and big.hrl.replay.min_size >= 32
+    assert big.hrl.updates_per_step * 32 == pytest.approx(cfg.hrl.updates_per_step * 8)
+    assert bench_train.parse_batches("preset, 16,32") == [None, 16, 32]
+    for bad in ("0", "x", "", "16,-2"):
+        with pytest.raises(ValueError, match="--replay-batches"):
+            bench_train.parse_batches(bad)
+
+
+def test_reproject_reads_a_saved_rows_replay_batch(tmp_path):
+    """A GPU row measured at batch 32 (``--replay-batches 32``) reprojects at batch 32: a quarter
+    of the default preset's updates per task."""
+    hc = hrl_train.preset_config("default").hrl
+    row = {"what": "train", "algorithm": "hclm", "preset": "default", "push_maps": "needed",
+           "gflop": 2000.0, "updates_per_s": 5.0, "act_gflop_dlan": 50.0, "act_gflop_high": 1.0,
+           "act_gflop_option": 10.0, "act_decisions_per_s": {str(hc.act_chunk): 200.0},
+           "flops_counted": False, "device": "gpu: test", "batch": 32}
+    path = tmp_path / "rows.jsonl"
+    path.write_text(json.dumps(row) + "\n")
+    (out,) = bench_train.reproject(path, ["cluttered-packing-boxes"])
+    lengths = bench_train.task_lengths("cluttered-packing-boxes")
+    cell = out["by_task"]["cluttered-packing-boxes"]
+    assert cell["updates_low"] == pytest.approx(
+        hc.epochs * hc.episodes_per_epoch * lengths["train"] * hc.updates_per_step * 8 / 32)
