@@ -542,8 +542,6 @@ def scaled_batch(config, batch: int | None):
     hc = config.hrl
     if batch is None or batch == hc.replay.batch_size:
         return config
-    if not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"a replay batch must be a positive int, got {batch!r}")
     replay = dataclasses.replace(hc.replay, batch_size=batch,
                                  min_size=max(hc.replay.min_size, batch))
     return hrl_train.with_hrl(config, replay=replay, updates_per_step=(
@@ -793,34 +791,29 @@ def _parts(row: dict) -> str:
 ALGORITHMS = ("bc-transporter", "bc-two-stream", "hclm")
 
 
-def parse_chunks(text: str) -> list[int | None]:
-    """``--act-chunks``: a comma-separated list of ``preset`` (None: the preset's own
-    ``HRLConfig.act_chunk``) and counts >= 0. Raises ValueError naming the bad item."""
-    items = [t.strip() for t in text.split(",") if t.strip()]
+def _preset_and_counts(text: str, flag: str, low: int, what: str) -> list[int | None]:
+    """A comma-separated list of ``preset`` (None: the preset's own value) and integers >=
+    ``low``. Raises ValueError naming ``flag`` and the bad item."""
     out = []
-    for t in items:
-        if t == "preset":
-            out.append(None)
-        elif t.isdigit():
-            out.append(int(t))
-        else:
-            raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {t!r}")
+    for t in (t.strip() for t in text.split(",")):
+        if not t:
+            continue
+        if t != "preset" and not (t.isdigit() and int(t) >= low):
+            raise ValueError(f"{flag} must list 'preset' and {what} >= {low}; got {t!r}")
+        out.append(None if t == "preset" else int(t))
     if not out:
-        raise ValueError(f"--act-chunks must list 'preset' and counts >= 0; got {text!r}")
+        raise ValueError(f"{flag} must list 'preset' and {what} >= {low}; got {text!r}")
     return out
+
+
+def parse_chunks(text: str) -> list[int | None]:
+    """``--act-chunks``: ``preset`` (the preset's own ``HRLConfig.act_chunk``) and counts >= 0."""
+    return _preset_and_counts(text, "--act-chunks", 0, "counts")
 
 
 def parse_batches(text: str) -> list[int | None]:
-    """``--replay-batches``: a comma-separated list of ``preset`` (None: the preset's own
-    replay batch) and counts >= 1. Raises ValueError naming the bad item."""
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    out = [None if t == "preset" else int(t) if t.isdigit() and int(t) >= 1 else t
-           for t in items]
-    bad = [t for t in out if isinstance(t, str)]
-    if not out or bad:
-        raise ValueError("--replay-batches must list 'preset' and batch sizes >= 1; got "
-                         f"{(bad[0] if bad else text)!r}")
-    return out
+    """``--replay-batches``: ``preset`` (the preset's own replay batch) and batch sizes >= 1."""
+    return _preset_and_counts(text, "--replay-batches", 1, "batch sizes")
 
 
 def parse_list(text: str, valid, what: str) -> list[str]:
