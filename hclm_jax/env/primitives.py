@@ -16,6 +16,15 @@ push:
 Then the scene settles: up to ``settle_steps`` control steps, stopping early once every free
 object is slower than ``settle_speed`` (a ``while_loop``: under ``vmap`` it runs until all envs
 have settled, the settled ones masked).
+
+Kinematic moves (``PrimitiveConfig.kinematic_moves``, default on; issue 12 item 4): the
+segments in which nothing the cup does can change the outcome (both transits above the scene,
+the lift after the release, the push's lift) do not servo the arm there over ``transit_time``
+/ ``lift_time``: the arm's joints are set to the IK solution of the segment's end (a held
+object moves with the cup, rigidly, at its weld pose) and the scene then steps for
+``kinematic_steps`` control steps. Pick&place then scans 3 k + 55 control steps instead of
+130, a push 2 k + 55 (k = ``kinematic_steps``; the default times), so the two primitives'
+schedules are nearly equal and a batch of either costs the same.
 """
 from __future__ import annotations
 
@@ -56,6 +65,13 @@ class PrimitiveConfig:
       settle_speed: objects slower than this (m/s, > 0) count as settled (DESIGN section 5: 5e-3).
       lowered_threshold: a push succeeded if some object's top came down by more than this
         (m, >= 0).
+      kinematic_moves: set the arm at the end of every segment whose outcome is already decided
+        (both transits, the lift after the release, the push's lift) instead of servoing it
+        there (module docstring). Our choice (the paper and Ravens move the arm physically;
+        transits are above the scene and only the cup collides, so only the simulated time
+        differs): on, 2.2x fewer control steps per primitive; off, every move is servoed
+        (smooth movies, the schedule of sessions 1-30).
+      kinematic_steps: control steps (>= 1) the scene steps after a kinematic move.
     """
 
     control_substeps: int = 2
@@ -71,6 +87,8 @@ class PrimitiveConfig:
     settle_steps: int = 40
     settle_speed: float = 5e-3
     lowered_threshold: float = 0.01
+    kinematic_moves: bool = True
+    kinematic_steps: int = 1
 
     def __post_init__(self):
         check.at_least(self, "control_substeps", 1)
@@ -82,6 +100,8 @@ class PrimitiveConfig:
         check.above(self, "push_length", 0, unit="m")
         check.at_least(self, "settle_steps", 0)
         check.above(self, "settle_speed", 0, unit="m/s")
+        check.boolean(self, "kinematic_moves")
+        check.positive_int(self, "kinematic_steps")
 
     def control_dt(self, timestep: float) -> float:
         return self.control_substeps * timestep
@@ -90,10 +110,18 @@ class PrimitiveConfig:
         """[2, N_SEGMENTS] control steps of each segment, row PUSH and row PICK_PLACE."""
         dt = self.control_dt(timestep)
         n = lambda s: max(1, int(round(s / dt)))
-        push = [n(self.transit_time), n(self.descent_time), n(self.push_time), n(self.lift_time), 0, 0]
-        pp = [n(self.transit_time), n(self.descent_time), n(self.lift_time),
-              n(self.transit_time), n(self.descent_time), n(self.lift_time)]
-        return np.array([push, pp], np.int32)
+        kin = self.kinematic_segments()
+        steps = np.array([
+            [n(self.transit_time), n(self.descent_time), n(self.push_time), n(self.lift_time), 0, 0],
+            [n(self.transit_time), n(self.descent_time), n(self.lift_time),
+             n(self.transit_time), n(self.descent_time), n(self.lift_time)],
+        ], np.int32)
+        return np.where(kin & (steps > 0), self.kinematic_steps, steps).astype(np.int32)
+
+    def kinematic_segments(self) -> np.ndarray:
+        """[2, N_SEGMENTS] bool: the segments run as kinematic moves, rows PUSH and PICK_PLACE."""
+        kin = np.array([[1, 0, 0, 1, 0, 0], [1, 0, 0, 1, 0, 1]], bool)
+        return kin & self.kinematic_moves
 
 
 @struct.dataclass
@@ -226,6 +254,7 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
     modes = jnp.where(prim == PUSH,
                       jnp.array([0, _DESCEND_CUP, 0, 0, 0, 0]),
                       jnp.array([0, _DESCEND_CUP, 0, 0, _DESCEND_HELD, 0]))
+    kinematic = jnp.asarray(cfg.kinematic_segments())[prim]  # [N_SEGMENTS] bool
 
     def control(carry: _Carry, t):
         seg_b = bounds[prim]
@@ -245,10 +274,14 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
         frac = jnp.clip((t - start_t + 1) / dur, 0.0, 1.0)
         s = frac * frac * (3.0 - 2.0 * frac)  # smooth start and stop
         target = seg_start + s * (ends[seg] - seg_start)
+        # A kinematic segment holds its end pose from its first control step on.
+        kin = kinematic[seg]
+        target = jnp.where(kin, ends[seg], target)
         target = jnp.where(latched, carry.arm.pose_cmd, target)
 
         q, err = kinematics.ik_down(target[:3], target[3], carry.arm.q_cmd)
-        q_vel = (q - carry.arm.q_cmd) / control_dt
+        q_vel = jnp.where(kin, 0.0, (q - carry.arm.q_cmd) / control_dt)
+        pst = jax.lax.cond(kin & new_seg, lambda s: kinematic_move(scene, s, q), lambda s: s, pst)
         ctrl = jnp.zeros(model.nu).at[ids.arm_actuators].set(kinematics.servo_ctrl(q, q_vel))
         pst = physics.step(model, pst, ctrl, cfg.control_substeps)
 
@@ -322,6 +355,41 @@ def run(scene: Scene, cfg: PrimitiveConfig, pstate: physics.PhysicsState, arm: A
     if trace:
         return pst, carry.arm, result, qpos_trace
     return pst, carry.arm, result
+
+
+def kinematic_move(scene: Scene, pstate: physics.PhysicsState, q) -> physics.PhysicsState:
+    """Set the arm at joint angles ``q`` [6], at rest; a held object moves rigidly with the tip.
+
+    The held object (an active weld) keeps its pose relative to the suction tip: it is turned
+    about world z by the tip's yaw change and carried with the tip (top-down poses, as
+    ``kinematics.ik_down`` gives). Poses are read from ``data.xpos`` / ``site_xpos``, which
+    describe one configuration (the last step's), so the offset kept is the current one.
+    Nothing else moves; the next physics step recomputes contacts.
+    """
+    ids = scene.ids
+    d = pstate.data
+    qpos = d.qpos.at[ids.arm_qpos_adr].set(q)
+    qvel = d.qvel.at[ids.arm_dof_adr].set(0.0)
+    if np.any(ids.weld >= 0):
+        held = suction.held_object(ids, pstate)
+        o = jnp.maximum(held, 0)
+        tip_old = d.site_xpos[ids.tip_site]
+        yaw_old = kinematics.tool_yaw(d.site_xmat[ids.tip_site])
+        tip_new, rot_new = kinematics.forward(q)
+        turn = kinematics.tool_yaw(rot_new) - yaw_old
+        c, s = jnp.cos(turn), jnp.sin(turn)
+        body = jnp.asarray(ids.body)[o]
+        off = d.xpos[body] - tip_old
+        pos = tip_new + jnp.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
+        half = jnp.array([jnp.cos(turn / 2), 0.0, 0.0, jnp.sin(turn / 2)])
+        quat = suction.quat_mul(half, d.xquat[body])
+        pose = jnp.concatenate([pos, quat / jnp.linalg.norm(quat)])
+        adr = jnp.asarray(ids.qpos_adr)[o] + jnp.arange(7)
+        dof = jnp.asarray(ids.dof_adr)[o] + jnp.arange(6)
+        moved = held >= 0
+        qpos = jnp.where(moved, qpos.at[adr].set(pose.astype(qpos.dtype)), qpos)
+        qvel = jnp.where(moved, qvel.at[dof].set(0.0), qvel)
+    return pstate.replace(data=d.replace(qpos=qpos, qvel=qvel))
 
 
 def max_object_speed(scene: Scene, pstate: physics.PhysicsState) -> jax.Array:

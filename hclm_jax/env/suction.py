@@ -23,7 +23,7 @@ def _quat_conj(q):
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
 
 
-def _quat_mul(a, b):
+def quat_mul(a, b):
     w1, x1, y1, z1 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     w2, x2, y2, z2 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return jnp.stack(
@@ -94,7 +94,7 @@ def activate(ids: SceneIds, state: physics.PhysicsState, obj: jax.Array, on: jax
     p2, q2 = d.xpos[body], d.xquat[body]
     r1 = d.xmat[ids.cup_body]
     relpos = r1.T @ (p2 - p1)
-    relquat = _quat_mul(_quat_conj(q1), q2)
+    relquat = quat_mul(_quat_conj(q1), q2)
     relquat = relquat / jnp.linalg.norm(relquat)
     row = state.eq_data[jnp.maximum(weld, 0)]
     row = row.at[0:3].set(0.0).at[3:6].set(relpos).at[6:10].set(relquat)
