@@ -2,6 +2,8 @@
 
 One scene (16 loose blocks and one static pad) and one compiled reset/step serve every test.
 """
+import dataclasses
+
 import numpy as np
 import jax
 import jax.numpy as jnp
@@ -9,6 +11,7 @@ import pytest
 
 from hclm_jax import workspace as ws
 from hclm_jax.env import env as E
+from hclm_jax.env import kinematics, physics, primitives, suction
 from hclm_jax.env import layout as L
 from hclm_jax.env.task import BlocksTask
 
@@ -194,3 +197,81 @@ def test_out_of_range_actions_are_rejected_or_clipped(sim):
     assert np.asarray(a.p0).tolist() == [319, 0] and int(a.rot) == 35
     _, unchanged = E.clip_action(E.Action.make(E.PUSH, (5, 5), (999, 999), 3))
     assert not bool(unchanged)  # p1 is ignored by a push
+
+
+# -- kinematic moves (issue 12 item 4) ----------------------------------------------------------
+
+def test_kinematic_moves_shorten_the_schedule_and_are_checked():
+    cfg = primitives.PrimitiveConfig()
+    steps = cfg.segment_steps(0.005)
+    # k = 1: pick&place 3 k + 55 control steps, push 2 k + 55; servoed: 130 and 100.
+    assert steps.sum(axis=1).tolist() == [57, 58]
+    servoed = dataclasses.replace(cfg, kinematic_moves=False).segment_steps(0.005)
+    assert servoed.sum(axis=1).tolist() == [100, 130]
+    assert not dataclasses.replace(cfg, kinematic_moves=False).kinematic_segments().any()
+    assert dataclasses.replace(cfg, kinematic_steps=3).segment_steps(0.005)[1].tolist() == [
+        3, 20, 15, 3, 20, 3]
+    for bad in ({"kinematic_steps": 0}, {"kinematic_steps": 1.5}, {"kinematic_moves": 1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            primitives.PrimitiveConfig(**bad)
+
+
+def _tip_frame(env, data, obj):
+    """Object ``obj``'s position [3] and rotation [3, 3] in the suction tip's frame."""
+    ids = env.scene.ids
+    r_tip = np.asarray(data.site_xmat[ids.tip_site])
+    p_tip = np.asarray(data.site_xpos[ids.tip_site])
+    body = ids.body[obj]
+    return r_tip.T @ (np.asarray(data.xpos[body]) - p_tip), r_tip.T @ np.asarray(data.xmat[body])
+
+
+def test_kinematic_move_carries_the_held_object_rigidly_with_the_tip(sim):
+    """The arm jumps to a new pose, turned by 100 degrees: the welded block keeps its pose in
+    the tip's frame, everything else keeps its own, and the arm and the block are at rest."""
+    env, reset_to, _ = sim
+    ids = env.scene.ids
+    forward = jax.jit(lambda s: physics.forward(env.scene.model, s))
+    st = reset_to(_layout(env, {B0: (0.45, 0.1, BLOCK_Z, 0.2), B1: (0.6, -0.2, BLOCK_Z, 0.0)}))
+    # The tip just above B0, the block hanging under it, its weld on.
+    q_a = kinematics.ik_down(jnp.array([0.45, 0.1, 0.2]), 0.1, st.arm.q_cmd).q
+    d = st.pstate.data
+    qpos = d.qpos.at[ids.arm_qpos_adr].set(q_a)
+    qpos = qpos.at[ids.qpos_adr[B0] + 2].set(0.18)
+    pst = forward(st.pstate.replace(data=d.replace(qpos=qpos)))
+    pst = forward(suction.activate(ids, pst, jnp.int32(B0), jnp.bool_(True)))
+    before = _tip_frame(env, pst.data, B0)
+    q_b = kinematics.ik_down(jnp.array([0.55, -0.15, 0.25]), 0.1 + np.radians(100), q_a).q
+    moved = forward(primitives.kinematic_move(env.scene, pst, q_b))
+    after = _tip_frame(env, moved.data, B0)
+    np.testing.assert_allclose(after[0], before[0], atol=1e-5)
+    np.testing.assert_allclose(after[1], before[1], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(moved.data.qpos[ids.arm_qpos_adr]), np.asarray(q_b), atol=1e-6)
+    assert float(jnp.abs(moved.data.qvel[ids.arm_dof_adr]).max()) == 0.0
+    assert float(jnp.abs(moved.data.qvel[ids.dof_adr[B0] + np.arange(6)]).max()) == 0.0
+    np.testing.assert_allclose(np.asarray(moved.data.site_xpos[ids.tip_site]), [0.55, -0.15, 0.25], atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(moved.data.xpos[ids.body[B1]]), np.asarray(pst.data.xpos[ids.body[B1]]))
+    # Nothing held: only the arm moves.
+    free = forward(primitives.kinematic_move(env.scene, suction.release(pst), q_b))
+    np.testing.assert_allclose(np.asarray(free.data.xpos[ids.body[B0]]), np.asarray(pst.data.xpos[ids.body[B0]]), atol=1e-6)
+
+
+def test_kinematic_and_servoed_moves_give_the_same_outcome(sim):
+    """The same pick&place (a 90 degree turn) and push with servoed transits and lifts (the
+    schedule of sessions 1-30): the same flags, the block within 5 mm and 5 degrees, in fewer
+    physics steps."""
+    env, reset_to, step = sim
+    servoed_cfg = dataclasses.replace(env.config, primitive=dataclasses.replace(
+        env.config.primitive, kinematic_moves=False))
+    servoed = jax.jit(E.Env(_TestTask(), servoed_cfg).step)
+    st = reset_to(_layout(env, {B0: (0.45, 0.1, BLOCK_Z, 0.3), B1: (0.5, -0.2, BLOCK_Z, 0.0),
+                                PAD: (0.6, -0.25, 0.0, 0.0)}))
+    pick = E.Action.make(E.PICK_PLACE, _px(0.45, 0.1), _px(0.55, 0.05), 9)
+    push = E.Action.make(E.PUSH, _px(0.45, -0.2), (0, 0), 0)
+    for action, obj in ((pick, B0), (push, B1)):
+        fast, slow = step(st, action), servoed(st, action)
+        for key in ("picked", "placed", "held_object", "lowered", "action_succeeded"):
+            assert np.asarray(fast.info[key]).item() == np.asarray(slow.info[key]).item(), key
+        (pf, yf), (ps, ys) = _pose(env, fast, obj), _pose(env, slow, obj)
+        assert np.linalg.norm(pf - ps) < 0.005
+        assert np.degrees(_angle_diff(yf, ys)) < 5
+        assert int(fast.info["physics_steps"]) < int(slow.info["physics_steps"])
