@@ -99,13 +99,14 @@ def default_share(algorithm: str, mode: str) -> float:
     it names."""
     key = f"{algorithm}:{mode}"
     return H100_SHARE[ASSUMED_SHARE.get(key, key)]
-# ``--what env`` alone on one H200 (2026-12-16, ../shared/gpu/h200-2026-12-16-bench_env.jsonl:
-# 12 blocks, heightmap included): batch -> (s per batched primitive = batch / primitives_per_s,
-# s per batched reset = reset_run_s). The policy-loop rate that lease measured, 26.8 world-steps/s
-# (cluttered-block-insertion's oracle at batch 100, sharing the GPU with three oracle processes,
-# demo collection and four BC runs), was the projection's until session 18: a lower bound.
-GPU_ENV_BATCH_S = {1: (1 / 3.4629, 0.2100), 256: (256 / 279.05, 0.0767),
-                   4096: (4096 / 728.78, 0.1154)}
+# ``--what env`` alone on one H200 with kinematic moves (``PrimitiveConfig.kinematic_moves``,
+# the default since session 31: docs/result-files/session31/h200/env_kinematic.jsonl; 12 blocks,
+# heightmap included): batch -> (s per batched primitive = batch / primitives_per_s, s per
+# batched reset = reset_run_s). Before session 31 (servoed moves, the 2026-12-16 lease,
+# ../shared/gpu/h200-2026-12-16-bench_env.jsonl): 1 / 3.46, 256 / 279.05, 4096 / 728.78 s; the
+# same H200 as session 31's measured 721.3 primitives/s at 4096 with servoed moves.
+GPU_ENV_BATCH_S = {1: (1 / 5.5431, 0.2099), 256: (256 / 457.99, 0.0798),
+                   4096: (4096 / 1241.90, 0.1670)}
 # Ours: an H100 has 3.35 TB/s of memory bandwidth against the H200's 4.8; MJX at these batch
 # sizes is bound by memory and kernel launches, so the H200's env seconds are scaled by 4.8 / 3.35.
 GPU_ENV_SLOWDOWN = 4.8 / 3.35
@@ -128,11 +129,12 @@ BOOTSTRAP_SHARE = 0.25
 # in 5 % to 100 % of its steps across our cpu-preset runs (docs/results.md).
 ACT_PUSH_SHARE = 0.5
 # Per-task episode lengths (``task_lengths``, ``--tasks``). Each cluttered task's scripted oracle:
-# mean episode length on the 100 test seeds at batch 100, one H200 (2026-12-16,
-# ../shared/gpu/h200-2026-12-16.md; cluttered-block-stacking was not measured there).
-ORACLE_LENGTHS = {"cluttered-block-insertion": 1.00, "cluttered-place-red-in-green": 2.14,
-                  "cluttered-align-box-corner": 1.05, "cluttered-stack-block-pyramid": 19.16,
-                  "cluttered-packing-boxes": 6.12}
+# mean episode length on the 100 test seeds at batch 100, one H200 with kinematic moves (session
+# 31, docs/result-files/session31/h200/oracle_*.jsonl; servoed, 2026-12-16: 1.00, 2.14, 1.05,
+# 19.16, 6.12 and cluttered-block-stacking not measured).
+ORACLE_LENGTHS = {"cluttered-block-insertion": 1.04, "cluttered-place-red-in-green": 1.98,
+                  "cluttered-align-box-corner": 1.11, "cluttered-stack-block-pyramid": 18.11,
+                  "cluttered-block-stacking": 13.21, "cluttered-packing-boxes": 6.79}
 # Training draws the high level uniformly (paper IV-F: epsilon 1 for the high level), so half its
 # steps push.
 TRAIN_PUSH_SHARE = 0.5
@@ -514,7 +516,7 @@ def task_lengths(task: str) -> dict:
     - ``train``: min(step limit, oracle length / (1 - ``TRAIN_PUSH_SHARE``)): the uniform high
       level picks&places as the oracle does (``ORACLE_LENGTHS``; a BC option at paper scale
       solves 99 % of a clean task) and a push is assumed to advance nothing; the step limit
-      where the oracle's length is not measured. cluttered-place-red-in-green: 4.28, against
+      where the oracle's length is not measured. cluttered-place-red-in-green: 3.96, against
       the measured 2.7 and 3.9 (epochs 1 and 2 of the default preset with the oracle on one
       H200, session 27) and 4.2-4.75 (cpu preset, BC option, sessions 23 and 27).
     - ``eval_low``: the paper's HCLM mean length on the task (Table II): a trained greedy high
@@ -569,7 +571,7 @@ def hclm_protocol(row: dict, config, train_len: float, eval_len: float,
 def by_task(row: dict, tasks_, assumptions: dict) -> dict:
     """{task: lengths (``task_lengths``) and the protocol's minutes at both validation lengths:
     ``h100_min_low``/``_high`` from FLOPs (only where this row's FLOPs count every
-    convolution) and ``dev_min_low``/``_high`` from the row's measured rates (with
+    convolution; with its parts ``update_min_*``, ``act_min_*`` and ``env_min_*``) and ``dev_min_low``/``_high`` from the row's measured rates (with
     ``--iters`` > 0)} of an HCLM row, ``row["preset"]``'s config at the row's replay batch
     (``scaled_batch``: the same samples per world-step)."""
     config = scaled_batch(hrl_train.preset_config(row["preset"]), row.get("batch"))
@@ -583,6 +585,8 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
                                  assumptions)
             if row.get("flops_counted", flops_counted()):
                 cell[f"h100_min_{end}"] = proj["projected_total_min"]
+                for part in ("update", "act", "env"):
+                    cell[f"{part}_min_{end}"] = proj[f"projected_{part}_s"] / 60.0
             if "measured_total_min" in proj:
                 cell[f"dev_min_{end}"] = proj["measured_total_min"]
             cell[f"updates_{end}"] = proj["projected_updates"]
@@ -597,8 +601,10 @@ def print_by_task(row: dict) -> None:
         h100 = (f"{c['h100_min_low']:.1f}-{c['h100_min_high']:.1f}" if "h100_min_low" in c
                 else "-")
         dev = f"{c['dev_min_low']:.1f}-{c['dev_min_high']:.1f}" if "dev_min_low" in c else "-"
+        parts = (f"  (update/act/env {c['update_min_high']:.1f}/{c['act_min_high']:.1f}/"
+                 f"{c['env_min_high']:.1f} at high)" if "update_min_high" in c else "")
         print(f"    {task:<31} {c['train']:5.2f} / {c['eval_low']:5.2f}-{c['eval_high']:5.2f}"
-              f"  H100 {h100:>11}  dev {dev:>11}")
+              f"  H100 {h100:>11}  dev {dev:>11}{parts}")
 
 
 def reproject(path, tasks_, out=None, record=None, *, share: float | None = None,

@@ -211,19 +211,23 @@ def test_timed_updates_can_be_profiled(tmp_path, capsys):
     assert "give --iters > 0" in capsys.readouterr().err
 
 
-def test_task_lengths_follow_the_oracle_and_the_step_limit():
+def test_task_lengths_follow_the_oracle_and_the_step_limit(monkeypatch):
     """Training length: the oracle's over the uniform high level's pick&place share, capped at
     the step limit (the limit where no oracle length is measured); validation: the paper's HCLM
     length to the step limit."""
     from experiments.report import PAPER_TABLE_II
 
     cprg = bench_train.task_lengths("cluttered-place-red-in-green")
-    assert cprg["train"] == pytest.approx(2.14 / (1 - bench_train.TRAIN_PUSH_SHARE))
+    assert cprg["train"] == pytest.approx(1.98 / (1 - bench_train.TRAIN_PUSH_SHARE))
     assert (cprg["eval_low"], cprg["eval_high"]) == (
         PAPER_TABLE_II["hclm"]["cluttered-place-red-in-green"][1], 12.0)
     assert bench_train.task_lengths("cluttered-stack-block-pyramid")["train"] == 20.0  # capped
-    stacking = bench_train.task_lengths("cluttered-block-stacking")  # no oracle length measured
-    assert stacking["oracle"] is None and stacking["train"] == stacking["step_limit"] == 20.0
+    stacking = bench_train.task_lengths("cluttered-block-stacking")
+    assert stacking["oracle"] == 13.21 and stacking["train"] == 20.0  # capped
+    # A task without a measured oracle length trains at its step limit.
+    monkeypatch.delitem(bench_train.ORACLE_LENGTHS, "cluttered-packing-boxes")
+    packing = bench_train.task_lengths("cluttered-packing-boxes")
+    assert packing["oracle"] is None and packing["train"] == packing["step_limit"] == 30.0
 
 
 def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsys):
