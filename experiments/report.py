@@ -107,11 +107,51 @@ def _option_kind(d: dict) -> str:
 def _train_method(d: dict) -> str | None:
     """The method of a results.json; a ``romannet-demo`` run written before RoManNet-demo had
     its own GR-ConvNet option (its option a two-stream BC run) is ``romannet-demo-two-stream``,
-    not the paper's row."""
+    not the paper's row. An HCLM run whose ``train.hrl`` settings differ from its preset's
+    (``--set train.hrl.*``) carries them, e.g. ``hclm [updates_per_step=0.8]``, so that it never
+    stands in a table's plain HCLM row (``hrl_overrides``)."""
     method = d.get("method")
     if method == "romannet-demo" and str(d.get("pick_place_option", "")).startswith("bc two-stream"):
         return "romannet-demo-two-stream"
-    return method
+    changed = hrl_overrides(d)
+    return f"{method} [{', '.join(changed)}]" if changed else method
+
+
+# ``train.hrl`` fields that change how an update or a decision is computed, not its result
+# (push_maps and online_rotations: tests/test_hrl_update.py's equivalence tests; act_chunk and
+# update_chunk: chunking), that the method's name already says (the ablations), or that a
+# table cell already shows (epochs).
+HRL_NEUTRAL_FIELDS = ("push_maps", "online_rotations", "act_chunk", "update_chunk", "use_seq",
+                      "use_tsus", "high_level", "epochs")
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def hrl_overrides(d: dict) -> list[str]:
+    """``KEY=VALUE`` (dotted under ``train.hrl``) of each field of an HCLM results.json's
+    ``config.train.hrl`` that differs from its preset's today, leaving out
+    ``HRL_NEUTRAL_FIELDS``; [] for other runs, for runs without a known preset, and where the
+    preset's config cannot be built here."""
+    hrl = (((d.get("config") or {}).get("train") or {}).get("hrl"))
+    preset = d.get("preset")
+    if not isinstance(hrl, dict) or not preset or not str(d.get("method", "")).startswith("hclm"):
+        return []
+    try:
+        from hclm_jax.training import checkpoints, hrl_train
+        base = checkpoints.to_jsonable(hrl_train.preset_config(preset).hrl)
+    except (ImportError, ValueError, KeyError):
+        return []
+    mine, theirs = _flat(hrl), _flat(base)
+    return [f"{k}={mine[k]}" for k in sorted(mine)
+            if k.split(".")[0] not in HRL_NEUTRAL_FIELDS and k in theirs and mine[k] != theirs[k]]
 
 
 def _labels(d: dict) -> dict:

@@ -1,4 +1,5 @@
-"""experiments.report: our measured numbers beside the paper's (no JAX)."""
+"""experiments.report: our measured numbers beside the paper's (JAX only where an HCLM run's
+settings are compared with its preset's)."""
 import json
 
 import pytest
@@ -228,3 +229,36 @@ def test_report_ablation_table_below_paper_scale(tmp_path):
     assert f"{head} HCLM w/o SEQ | 79 / 11.98 | 45 / 7.25 | 100, 2 epochs, cpu, `{runs / 'hclm-no-seq' / 'results.json'}` |" in rows
     assert f"{head} HCLM | 87 / 10.95 | 60 / 6.50 | 100, 2 of 6 epochs, cpu, `{runs / 'hclm' / 'results.json'}` |" in rows
     assert len(rows) == 5
+
+
+def test_an_hclm_run_with_train_hrl_overrides_is_labelled_and_kept_out_of_the_hclm_row(tmp_path):
+    """A run whose ``train.hrl`` differs from its preset's (``--set train.hrl.updates_per_step
+    =0.8``) is listed with what differs and never stands in Table IV's HCLM row; fields that do
+    not change results (push maps, chunks) and the epochs (their own cell) are not counted."""
+    from hclm_jax.training import checkpoints, hrl_train
+
+    hrl = checkpoints.to_jsonable(hrl_train.preset_config("cpu").hrl)
+    runs = tmp_path / "runs"
+    labels = {"preset": "cpu", "scale": "cpu", "clip_weights_used": False, "epochs": 2,
+              "pick_place_option": "bc two-stream x (step 500)", "device": "cpu",
+              "task": "cluttered-place-red-in-green", "test_episodes": 100, "method": "hclm"}
+    plain = {**hrl, "push_maps": "batch", "act_chunk": 7, "epochs": 2}
+    fewer = {**hrl, "updates_per_step": 0.8, "replay": {**hrl["replay"], "batch_size": 16}}
+    no_seq = {**hrl, "use_seq": False}
+    for name, cfg, rate in (("plain", plain, 0.6), ("fewer", fewer, 0.63), ("hclm-no-seq", no_seq, 0.5)):
+        _write(runs / name / "results.json",
+               {**labels, "test_success_rate": rate, "test_mean_episode_length": 6.0,
+                "config": {"train": {"hrl": cfg}}, "method": name if name.startswith("hclm") else "hclm"})
+    assert report.hrl_overrides({**labels, "config": {"train": {"hrl": plain}}}) == []
+    assert report.hrl_overrides({**labels, "config": {"train": {"hrl": fewer}}}) == [
+        "replay.batch_size=16", "updates_per_step=0.8"]
+    assert report.hrl_overrides({**labels, "method": "two-stream", "config": {"train": {"hrl": fewer}}}) == []
+    out = tmp_path / "report.md"
+    assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
+    text = out.read_text()
+    ablations = text.split("## Ablations below paper scale")[1].split("## ")[0]
+    hclm_rows = [l for l in ablations.splitlines() if "| HCLM |" in l]
+    assert len(hclm_rows) == 1 and "60 / 6.00" in hclm_rows[0]
+    assert "63 / 6.00" not in ablations
+    assert any("| HCLM w/o SEQ |" in l and "50 / 6.00" in l for l in ablations.splitlines())
+    assert "| hclm [replay.batch_size=16, updates_per_step=0.8] |" in text
