@@ -54,14 +54,16 @@ def test_tiny_deadline_kills_the_job_at_its_limit_skips_the_rest_and_ends(tmp_pa
     log = (tmp_path / "c" / "campaign.log").read_text()
     events = re.findall(r"\[(\d+) s\] (start|end|skip) (\w+)(?: \(limit (\d+) s\)| rc=(\d+))?", log)
     # bench_train starts first, under at most the deadline; it compiles for about 150 s here, so
-    # it is killed at its limit (rc 124), or ends by itself on a faster machine (rc 0).
+    # it is killed at its limit (rc 124; 137 when it did not end within the kill's 10 s grace
+    # after the TERM, as a BC job on this loaded CPU did in session 31), or ends by itself on
+    # a faster machine (rc 0).
     assert events[0][1:3] == ("start", "bench_train") and int(events[0][3]) <= deadline, log
     for i, (t, kind, name, limit, rc) in enumerate(events):
         if kind == "start":  # one job at a time, each inside what was left of the deadline
             assert events[i + 1][1:3] == ("end", name), log
             assert int(t) + int(limit) <= deadline + 1, log  # (+1: the log line's second)
         if kind == "end":
-            assert rc in ("0", "124"), log
+            assert rc in ("0", "124", "137"), log
     assert {e[2] for e in events} == {"bench_train", "bench_env", "bc", "hclm", "bc_transporter"}
     assert "skip bc_transporter" in log  # nothing is left for the last job
     (end,) = re.findall(r"\[(\d+) s\] all jobs ended", log)
