@@ -29,9 +29,12 @@ nothing was found.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
+
+from hclm_jax.training import metrics
 
 # Paper (HCLM, Table II): (success %, mean episode length) per method and cluttered task.
 PAPER_TABLE_II = {
@@ -125,14 +128,19 @@ HRL_NEUTRAL_FIELDS = ("push_maps", "online_rotations", "act_chunk", "update_chun
                       "use_tsus", "high_level", "epochs")
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
+@functools.lru_cache(maxsize=None)
+def _preset_hrl(preset: str) -> dict:
+    """A preset's ``train.hrl`` as today's code builds it, flattened to dotted keys ({} where
+    it cannot be built here)."""
+    try:
+        from hclm_jax.training import checkpoints, hrl_train
+        return _dotted(checkpoints.to_jsonable(hrl_train.preset_config(preset).hrl))
+    except (ImportError, ValueError, KeyError):
+        return {}
+
+
+def _dotted(d: dict) -> dict:
+    return {k.replace("/", "."): v for k, v in metrics.flatten("", d).items()}
 
 
 def hrl_overrides(d: dict) -> list[str]:
@@ -144,12 +152,10 @@ def hrl_overrides(d: dict) -> list[str]:
     preset = d.get("preset")
     if not isinstance(hrl, dict) or not preset or not str(d.get("method", "")).startswith("hclm"):
         return []
-    try:
-        from hclm_jax.training import checkpoints, hrl_train
-        base = checkpoints.to_jsonable(hrl_train.preset_config(preset).hrl)
-    except (ImportError, ValueError, KeyError):
+    theirs = _preset_hrl(str(preset))
+    if not theirs:
         return []
-    mine, theirs = _flat(hrl), _flat(base)
+    mine = _dotted(hrl)
     return [f"{k}={mine[k]}" for k in sorted(mine)
             if k.split(".")[0] not in HRL_NEUTRAL_FIELDS and k in theirs and mine[k] != theirs[k]]
 

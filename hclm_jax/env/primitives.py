@@ -37,7 +37,7 @@ from flax import struct
 
 from hclm_jax import config_checks as check
 from hclm_jax import workspace as ws
-from hclm_jax.env import kinematics, physics, suction
+from hclm_jax.env import kinematics, layout, physics, suction
 from hclm_jax.env.scene import Scene
 
 PUSH, PICK_PLACE = 0, 1
@@ -381,8 +381,7 @@ def kinematic_move(scene: Scene, pstate: physics.PhysicsState, q) -> physics.Phy
         body = jnp.asarray(ids.body)[o]
         off = d.xpos[body] - tip_old
         pos = tip_new + jnp.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
-        half = jnp.array([jnp.cos(turn / 2), 0.0, 0.0, jnp.sin(turn / 2)])
-        quat = suction.quat_mul(half, d.xquat[body])
+        quat = suction.quat_mul(layout.yaw_quat(turn), d.xquat[body])
         pose = jnp.concatenate([pos, quat / jnp.linalg.norm(quat)])
         adr = jnp.asarray(ids.qpos_adr)[o] + jnp.arange(7)
         dof = jnp.asarray(ids.dof_adr)[o] + jnp.arange(6)
