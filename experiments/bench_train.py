@@ -209,13 +209,23 @@ def env_batch_seconds(batch: int) -> tuple[float, float]:
     return step * GPU_ENV_SLOWDOWN, reset * GPU_ENV_SLOWDOWN
 
 
-def env_phase_seconds(episodes: float, length: float, batch: int) -> float:
+def env_phase_seconds(episodes: float, length: float, batch: int,
+                      longest: float | None = None) -> float:
     """Env seconds of ``episodes`` episodes of ``length`` steps on ``batch`` worlds, each world
-    starting the next episode when its own ends: ``episodes * length / batch`` batched steps
-    (rounded up) plus ``length`` more for the last episodes, which run in a mostly finished
-    batch; one batched reset per ``batch`` episodes started, and one more."""
+    starting the next episode when its own ends.
+
+    - More episodes than worlds: ``episodes * length / batch`` batched steps (rounded up) plus
+      ``length`` more for the last episodes, which run in a mostly finished batch.
+    - At most ``batch`` episodes: one wave, which lasts as long as its longest episode:
+      ``longest`` steps (default ``length``; the HCLM protocol passes the task's step limit,
+      since some of 100 greedy episodes run to it).
+
+    One batched reset per ``batch`` episodes started, and one more."""
     step_s, reset_s = env_batch_seconds(batch)
-    steps = np.ceil(episodes * length / batch) + length
+    if episodes <= batch:
+        steps = length if longest is None else max(length, longest)
+    else:
+        steps = np.ceil(episodes * length / batch) + length
     resets = np.ceil(episodes / batch) + 1
     return float(steps * step_s + resets * reset_s)
 
@@ -226,17 +236,18 @@ def projection(gflop_per_update: float, updates: float, phases, act_gflop: float
 
     Args:
       gflop_per_update, updates: one update's FLOPs and the protocol's count.
-      phases: (episodes, length, batch) of each rollout phase (all of training, each
-        validation, the test).
+      phases: (episodes, length, batch) or (episodes, length, batch, longest) of each rollout
+        phase (all of training, each validation, the test); ``longest``: see
+        ``env_phase_seconds``.
       act_gflop: one world's decision (``acting_gflops``), run on every world-step.
       env_steps_per_s: None: ``env_phase_seconds``; a rate: every world-step at it.
     """
     flops_per_s = share * peak_tflops * 1e12
-    world_steps = sum(e * n for e, n, _ in phases)
+    world_steps = sum(p[0] * p[1] for p in phases)
     train_s = gflop_per_update * 1e9 * updates / flops_per_s
     act_s = act_gflop * 1e9 * world_steps / flops_per_s
     if env_steps_per_s is None:
-        env_s = sum(env_phase_seconds(e, n, b) for e, n, b in phases)
+        env_s = sum(env_phase_seconds(*p) for p in phases)
     else:
         env_s = world_steps / env_steps_per_s
     return {"projected_updates": updates, "projected_env_steps": world_steps,
@@ -551,17 +562,19 @@ def scaled_batch(config, batch: int | None):
 
 
 def hclm_protocol(row: dict, config, train_len: float, eval_len: float,
-                  assumptions: dict) -> dict:
+                  assumptions: dict, eval_longest: float | None = None) -> dict:
     """``projection`` and ``measured_projection`` fields of ``config``'s (an ``HCLMConfig``)
     protocol for ``row`` (a ``bench_hclm`` row: its FLOPs, acting GFLOP and measured rates) with
-    training episodes of ``train_len`` steps and validation and test episodes of ``eval_len``.
-    ``assumptions`` must hold the share."""
+    training episodes of ``train_len`` steps and validation and test episodes of ``eval_len``;
+    a validation or test phase on at least as many worlds as episodes lasts ``eval_longest``
+    steps (``env_phase_seconds``; ``by_task`` passes the step limit). ``assumptions`` must hold
+    the share."""
     hc, w = config.hrl, config.num_envs
     act = chunked_acting_gflops(row, w, hc.act_chunk)
     # training's worlds run on across epochs (hrl_loop.LoopCarry): one phase, one tail
     phases = ([(hc.epochs * hc.episodes_per_epoch, train_len, w)]
-              + [(hc.validation_episodes, eval_len, w)] * hc.epochs
-              + [(hc.test_episodes, eval_len, w)])
+              + [(hc.validation_episodes, eval_len, w, eval_longest)] * hc.epochs
+              + [(hc.test_episodes, eval_len, w, eval_longest)])
     updates = hc.epochs * hc.episodes_per_epoch * train_len * hc.updates_per_step
     out = projection(row["gflop"], updates, phases, act, **assumptions)
     out.update(measured_projection({**row, **out}, hc.act_chunk))
@@ -582,7 +595,7 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
         cell = dict(lengths)
         for end in ("low", "high"):
             proj = hclm_protocol(row, config, lengths["train"], lengths[f"eval_{end}"],
-                                 assumptions)
+                                 assumptions, eval_longest=lengths["step_limit"])
             if row.get("flops_counted", flops_counted()):
                 cell[f"h100_min_{end}"] = proj["projected_total_min"]
                 for part in ("update", "act", "env"):

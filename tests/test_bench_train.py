@@ -53,6 +53,12 @@ def test_env_seconds_follow_the_measured_batch_times():
     # 100 episodes of 8 steps on 64 worlds: ceil(800 / 64) = 13 steps + 8 for the last
     # episodes; ceil(100 / 64) = 2 batched resets + 1
     assert bench_train.env_phase_seconds(100, 8, 64) == pytest.approx(21 * step + 3 * reset)
+    # at most as many episodes as worlds: one wave, as long as its longest episode
+    step100, reset100 = bench_train.env_batch_seconds(100)
+    assert bench_train.env_phase_seconds(100, 8, 100) == pytest.approx(8 * step100 + 2 * reset100)
+    assert bench_train.env_phase_seconds(100, 8, 100, 20) == pytest.approx(
+        20 * step100 + 2 * reset100)
+    assert bench_train.env_phase_seconds(100, 8, 64, 20) == bench_train.env_phase_seconds(100, 8, 64)
     fixed = bench_train.projection(10.0, 4, [(100, 8, 64)], 2.0, share=0.5, peak_tflops=100.0,
                                    env_steps_per_s=40.0)
     assert fixed["env_model"] == "fixed-rate" and fixed["projected_env_s"] == pytest.approx(20.0)
@@ -254,10 +260,10 @@ def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsy
         assert "h100_min_low" not in cell and cell["dev_min_low"] < cell["dev_min_high"]
         world_steps = updates / hc.updates_per_step + (
             hc.epochs * hc.validation_episodes + hc.test_episodes) * lengths["eval_low"]
-        env_s = sum(bench_train.env_phase_seconds(e, n, cfg.num_envs) for e, n in (
-            [(hc.epochs * hc.episodes_per_epoch, lengths["train"])]
-            + [(hc.validation_episodes, lengths["eval_low"])] * hc.epochs
-            + [(hc.test_episodes, lengths["eval_low"])]))
+        env_s = sum(bench_train.env_phase_seconds(e, n, cfg.num_envs, longest) for e, n, longest in (
+            [(hc.epochs * hc.episodes_per_epoch, lengths["train"], None)]
+            + [(hc.validation_episodes, lengths["eval_low"], lengths["step_limit"])] * hc.epochs
+            + [(hc.test_episodes, lengths["eval_low"], lengths["step_limit"])]))
         assert cell["dev_min_low"] == pytest.approx(
             (updates / 10.0 + world_steps / 200.0 + env_s) / 60)
     assert "cluttered-packing-boxes" in capsys.readouterr().out

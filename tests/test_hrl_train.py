@@ -108,7 +108,7 @@ def test_config_checks():
     assert cfg.obs_stride == 4 and cfg.train.dlan.image_shape == (80, 40)
     default = hrl_train.preset_config("default")
     assert default.obs_stride == 1 and default.hrl.validation_episodes == 100
-    assert default.hrl.test_episodes == 100 and default.num_envs == 64
+    assert default.hrl.test_episodes == 100 and default.num_envs == 100
     with pytest.raises(ValueError, match="image_shape"):
         hrl_train.HCLMConfig(train=cfg.train, obs_stride=2)
     with pytest.raises(ValueError, match="unknown preset"):

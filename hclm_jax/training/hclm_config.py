@@ -44,7 +44,10 @@ class HCLMConfig:
     Attributes:
       train: DLAN architecture + HRL constants (``hrl.HRLTrainConfig``).
       num_envs: worlds stepped at once in training, validation and test (one compiled batch).
-        Ours: 64 in ``default`` (one GPU), 2 in ``small``.
+        Ours: 100 in ``default`` (one GPU): as many as the 100 validation and test episodes, so
+        each of those 21 phases runs in one wave as long as its longest episode, where 64 worlds
+        ran two (docs/design-notes.md "100 worlds in the default preset"; 64 until session 32);
+        2 in ``small``.
       obs_stride: DLAN sees every ``obs_stride``-th heightmap pixel (``dlan_view``); must divide
         320 and 160, and ``train.dlan.image_shape`` must be (320 / s, 160 / s). Ours: 1 in
         ``default`` (paper resolution), 4 in ``small``.
@@ -162,7 +165,7 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
     """``HCLMConfig`` of a preset, with top-level field overrides (None values are ignored).
 
     - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
-      ``clip_weights`` is given, else the lighter RGB encoder), 64 envs, HRLConfig's defaults
+      ``clip_weights`` is given, else the lighter RGB encoder), 100 envs, HRLConfig's defaults
       (20 epochs x 100 episodes, 100 validation and 100 test episodes, replay 10k, batch 8)
       but ``act_chunk=8`` (acting runs the option and the push maps only on the worlds that
       use them, 8 at a time) and ``push_maps="needed"`` with HRLConfig's ``update_chunk`` 4:
@@ -224,7 +227,7 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
         # that use it"); push maps for the rows the loss reads, 4 rows per pass ("Only the
         # rows each pass needs": the fastest update an H200 timed, session 27)
         hc = HRLConfig(act_chunk=8, push_maps="needed")
-        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=64,
+        base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=100,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
