@@ -110,6 +110,9 @@ GPU_ENV_BATCH_S = {1: (1 / 5.5431, 0.2099), 256: (256 / 457.99, 0.0798),
 # Ours: an H100 has 3.35 TB/s of memory bandwidth against the H200's 4.8; MJX at these batch
 # sizes is bound by memory and kernel launches, so the H200's env seconds are scaled by 4.8 / 3.35.
 GPU_ENV_SLOWDOWN = 4.8 / 3.35
+# Issue 12's bound on one task's HCLM protocol on one H100 (a 30-minute lease less its start,
+# install and compiles), minutes: ``by_task``'s ``fit_updates_per_step_*``.
+LEASE_BOUND_MIN = 20.0
 EPISODE_LENGTH = 8.0  # ours: env steps per HCLM episode (the paper's tables: about 5 to 15)
 BC_EPISODE_LENGTH = 1.5  # ours: clean-task episodes (block-insertion 1, place-red-in-green 1.4)
 # Share of push transitions in the sampled batches (``train/push_fraction``: 0.56-0.58 in every
@@ -584,9 +587,12 @@ def hclm_protocol(row: dict, config, train_len: float, eval_len: float,
 def by_task(row: dict, tasks_, assumptions: dict) -> dict:
     """{task: lengths (``task_lengths``) and the protocol's minutes at both validation lengths:
     ``h100_min_low``/``_high`` from FLOPs (only where this row's FLOPs count every
-    convolution; with its parts ``update_min_*``, ``act_min_*`` and ``env_min_*``) and ``dev_min_low``/``_high`` from the row's measured rates (with
-    ``--iters`` > 0)} of an HCLM row, ``row["preset"]``'s config at the row's replay batch
-    (``scaled_batch``: the same samples per world-step)."""
+    convolution; with its parts ``update_min_*``, ``act_min_*`` and ``env_min_*``, and
+    ``fit_updates_per_step_*``: the largest ``updates_per_step`` at which that projection stays
+    within ``LEASE_BOUND_MIN``, 0 where the acting and env steps alone exceed it) and
+    ``dev_min_low``/``_high`` from the row's measured rates (with ``--iters`` > 0)} of an HCLM
+    row, ``row["preset"]``'s config at the row's replay batch (``scaled_batch``: the same
+    samples per world-step)."""
     config = scaled_batch(hrl_train.preset_config(row["preset"]), row.get("batch"))
     assumptions = _row_share(assumptions, default_share("hclm", row["push_maps"]))
     out = {}
@@ -600,6 +606,9 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
                 cell[f"h100_min_{end}"] = proj["projected_total_min"]
                 for part in ("update", "act", "env"):
                     cell[f"{part}_min_{end}"] = proj[f"projected_{part}_s"] / 60.0
+                left = LEASE_BOUND_MIN - cell[f"act_min_{end}"] - cell[f"env_min_{end}"]
+                cell[f"fit_updates_per_step_{end}"] = (
+                    config.hrl.updates_per_step * max(left, 0.0) / cell[f"update_min_{end}"])
             if "measured_total_min" in proj:
                 cell[f"dev_min_{end}"] = proj["measured_total_min"]
             cell[f"updates_{end}"] = proj["projected_updates"]
@@ -615,7 +624,9 @@ def print_by_task(row: dict) -> None:
                 else "-")
         dev = f"{c['dev_min_low']:.1f}-{c['dev_min_high']:.1f}" if "dev_min_low" in c else "-"
         parts = (f"  (update/act/env {c['update_min_high']:.1f}/{c['act_min_high']:.1f}/"
-                 f"{c['env_min_high']:.1f} at high)" if "update_min_high" in c else "")
+                 f"{c['env_min_high']:.1f} at high; {LEASE_BOUND_MIN:g} min at <= "
+                 f"{c['fit_updates_per_step_low']:.2f}-{c['fit_updates_per_step_high']:.2f} "
+                 "updates/world-step)" if "update_min_high" in c else "")
         print(f"    {task:<31} {c['train']:5.2f} / {c['eval_low']:5.2f}-{c['eval_high']:5.2f}"
               f"  H100 {h100:>11}  dev {dev:>11}{parts}")
 

@@ -24,6 +24,14 @@ def test_rows_carry_the_analysis_and_a_projection(hclm_rows):
         # --tasks: this CPU counts FLOPs, so each task gets FLOP minutes; no rate was timed
         cell = row["by_task"]["cluttered-block-insertion"]
         assert 0 < cell["h100_min_low"] < cell["h100_min_high"] and "dev_min_low" not in cell
+        # the rate that fits the bound: its update minutes fill what the acting and env leave
+        for end in ("low", "high"):
+            parts = [cell[f"{p}_min_{end}"] for p in ("update", "act", "env")]
+            assert sum(parts) == pytest.approx(cell[f"h100_min_{end}"])
+            fit = cell[f"fit_updates_per_step_{end}"]
+            ups = hrl_train.preset_config("small").hrl.updates_per_step
+            assert fit * parts[0] / ups + parts[1] + parts[2] == pytest.approx(
+                max(bench_train.LEASE_BOUND_MIN, parts[1] + parts[2]))
         json.dumps(row)
 
 
