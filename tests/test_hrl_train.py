@@ -315,6 +315,25 @@ def test_a_fractional_update_rate_spreads_the_updates(first_run, tmp_path):
     assert train[0]["train/updates"] == res["updates"] and np.isfinite(train[0]["train/loss"])
 
 
+def test_an_epoch_ends_the_runs_share_of_episodes():
+    """``hrl_loop.epoch_quota``: epoch n ends when the run has ended (n + 1) x per-epoch
+    episodes, so a batched step that ends several at once lends its surplus to the next epoch
+    (the H200 run of session 32 trained 2707 episodes in 20 epochs of 100 at 100 worlds without
+    it); one world ends exactly the per-epoch count; every epoch ends at least one."""
+    from hclm_jax.training import hrl_loop
+
+    many = dataclasses.replace(hrl_train.preset_config("default"), num_envs=100)
+    assert many.hrl.episodes_per_epoch == 100
+    assert hrl_loop.epoch_quota(many, 0, 0) == (100, 0)  # nothing started yet
+    # epoch 0 ended 147 episodes: 100 running + 147 refilled = 247 started
+    assert hrl_loop.epoch_quota(many, 1, 247) == (53, 47)
+    assert hrl_loop.epoch_quota(many, 1, 200) == (100, 0)
+    assert hrl_loop.epoch_quota(many, 1, 400) == (1, 200)  # at least one episode
+    one = dataclasses.replace(many, num_envs=1)
+    for n in range(4):
+        assert hrl_loop.epoch_quota(one, n, n * 100 + 1) == (100, 0)
+
+
 def test_resume_continues_from_checkpoint(first_run):
     cfg, run_dir, _, _ = first_run
     saved, _, meta = hrl_train.load_train_state(run_dir, "latest")
@@ -332,8 +351,12 @@ def test_resume_continues_from_checkpoint(first_run):
     assert int(seen[0][1].step) == int(saved.step)
     assert res["resumed_from_epoch"] == 1 and res["epochs"] == 2
     assert res["stopped_by_time_budget"] is True
-    epochs = [r["epoch"] for r in metrics.read_metrics(run_dir) if "train/episodes" in r]
-    assert epochs == [1, 2]
+    train = [r for r in metrics.read_metrics(run_dir) if "train/episodes" in r]
+    assert [r["epoch"] for r in train] == [1, 2]
+    # the epochs' boundaries follow the run's ended episodes (hrl_loop.epoch_quota), across
+    # the resume too: 2 epochs end 2 x per epoch episodes and at most num_envs - 1 more
+    per = cfg.hrl.episodes_per_epoch
+    assert 2 * per <= sum(r["train/episodes"] for r in train) <= 2 * per + cfg.num_envs - 1
     mgr = checkpoints.CheckpointManager(run_dir / "checkpoints", None)
     assert mgr.latest_step() == 2
     # Without resume, nothing is overwritten.

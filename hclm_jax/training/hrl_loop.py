@@ -1,7 +1,8 @@
 """One training epoch of HCLM's hierarchical loop as a function of its carry (issue 14 item 2).
 
 ``train_epoch(rt, config, carry, epoch, keys, fresh, bar) -> (carry, record)`` runs batched env
-steps until ``episodes_per_epoch`` training episodes have ended and returns the new carry and the
+steps until the run's training episodes ended reach ``(epoch + 1) * episodes_per_epoch``
+(``epoch_quota``) and returns the new carry and the
 epoch's ``train/...`` metrics; ``hrl_train.run_hclm`` owns everything around it (restore,
 validation, checkpoints, test, results). Nothing outside ``LoopCarry`` survives from one epoch
 to the next, so a checkpoint of the carry (``hrl_train``'s ``resume`` item) is a complete resume.
@@ -88,7 +89,8 @@ class LoopCarry:
 def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax.Array,
                 k_upd: jax.Array, fresh: FreshWorlds, bar,
                 on_first_step=None) -> tuple[LoopCarry, dict]:
-    """Train for one epoch: batched env steps until ``episodes_per_epoch`` episodes have ended.
+    """Train for one epoch: batched env steps until the run has ended ``(epoch + 1) *
+    episodes_per_epoch`` episodes (``epoch_quota``).
 
     Args:
       rt: the ``hrl_runtime`` runtime (jitted policy, env step, view, store-and-update).
@@ -116,10 +118,11 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
         state = fresh.fill(np.ones(b, bool), None, episodes_started)
         episodes_started += b
         tally.ep = {k: np.zeros(b) for k in EPISODE_SUMS}
+    quota, surplus = epoch_quota(config, epoch, carry.episodes_started)
     eps_push, beta = None, None
-    while tally.episodes < hc.episodes_per_epoch:
+    while tally.episodes < quota:
         interrupts.check()  # SIGTERM / Ctrl-C stop the run here (experiments.train)
-        eps_push, beta = schedules(config, epoch, tally.episodes)
+        eps_push, beta = schedules(config, epoch, surplus + tally.episodes)
         k_step, k_update, eps, epoch_arr, beta_arr = sharding.replicate((
             jax.random.fold_in(k_act, env_steps), jax.random.fold_in(k_upd, env_steps),
             jnp.float32(eps_push), jnp.int32(epoch), jnp.float32(beta)))
@@ -152,6 +155,24 @@ def train_epoch(rt, config: HCLMConfig, carry: LoopCarry, epoch: int, k_act: jax
                     episode_sums=tally.ep, episodes_started=episodes_started, env_steps=env_steps,
                     updates=carry.updates + tally.n_upd)
     return out, record
+
+
+def epoch_quota(config: HCLMConfig, epoch: int, episodes_started: int) -> tuple[int, int]:
+    """(episodes epoch ``epoch`` (0-based) must end, episodes the run ended beyond the previous
+    epochs' share) for a carry whose ``episodes_started`` is given at the epoch's start.
+
+    Every world always runs an episode (done worlds refill), so the run has ended
+    ``episodes_started - num_envs`` episodes (0 before the first fill); the episodes of a
+    resume's abandoned worlds count as never ended. An epoch ends at the first batched step
+    where the run's ended episodes reach ``(epoch + 1) * episodes_per_epoch``, so the steps that
+    end several episodes at once do not add up over the epochs: 20 epochs of 100 episodes are
+    2000 episodes and at most ``num_envs - 1`` more, where counting each epoch from 0 ran 2707 at
+    100 worlds and episodes of two steps (session 32, one H200). At least one episode. With one
+    world (the ``cpu`` preset) every epoch ends exactly ``episodes_per_epoch``, as before."""
+    per = config.hrl.episodes_per_epoch
+    ended = max(int(episodes_started) - config.num_envs, 0)
+    surplus = ended - epoch * per
+    return max(per - surplus, 1), surplus
 
 
 def schedules(config: HCLMConfig, epoch: int, episodes_done: int) -> tuple:

@@ -11,7 +11,7 @@ depend on the run's seed). What is shared is the work:
   worlds (flattened to S*B, the env's own batched program), one ``jit(vmap(store))`` and
   ``updates_per_step * num_envs`` calls of one ``jit(vmap(sampled_update))`` per env step update
   every seed;
-- a seed that has ended its epoch's ``episodes_per_epoch`` episodes waits (its worlds, replay and
+- a seed that has ended its epoch's episodes (``hrl_loop.epoch_quota``) waits (its worlds, replay and
   parameters are kept by a mask, ``SeedPrograms``) until every seed has, so that the epoch
   boundaries, epsilon / beta schedules and TSUS stages are each seed's own, as in its one-seed
   run;
@@ -215,6 +215,7 @@ def train_epoch_seeds(sp: SeedPrograms, config: HCLMConfig, carries: Sequence, e
     t0 = time.perf_counter()
     tallies = [hrl_loop.EpochTally(c.episode_sums, b) for c in carries]
     started = [c.episodes_started for c in carries]
+    quotas = [hrl_loop.epoch_quota(config, epochs[s], started[s]) for s in range(n)]
     env_steps = np.array([c.env_steps for c in carries], np.int64)
     no_worlds = [c.worlds is None for c in carries]
     worlds = list(c.worlds for c in carries)
@@ -231,11 +232,12 @@ def train_epoch_seeds(sp: SeedPrograms, config: HCLMConfig, carries: Sequence, e
     wall = np.zeros(n)
     last = [(None, None)] * n
     running = np.asarray(active, bool) & np.array(
-        [t.episodes < hc.episodes_per_epoch for t in tallies])
+        [t.episodes < q for t, (q, _) in zip(tallies, quotas)])
     first = True
     while running.any():
         interrupts.check()
-        sched = [hrl_loop.schedules(config, epochs[s], tallies[s].episodes) for s in range(n)]
+        sched = [hrl_loop.schedules(config, epochs[s], quotas[s][1] + tallies[s].episodes)
+                 for s in range(n)]
         for s in np.nonzero(running)[0]:
             last[s] = sched[s]
         eps_push = jnp.asarray([e for e, _ in sched], jnp.float32)
@@ -265,7 +267,7 @@ def train_epoch_seeds(sp: SeedPrograms, config: HCLMConfig, carries: Sequence, e
                 filled = fresh[s].fill(done, sp.take(new, s), started[s])
                 new = sp.put(new, s, filled)
                 started[s] += int(done.sum())
-            if tallies[s].episodes >= hc.episodes_per_epoch:
+            if tallies[s].episodes >= quotas[s][0]:
                 running[s] = False
                 wall[s] = time.perf_counter() - t0
         state = new

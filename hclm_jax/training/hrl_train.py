@@ -4,8 +4,8 @@
 level + push option) on batched cluttered envs with the pick&place option frozen, validates after
 each epoch, keeps the best checkpoint by validation success, tests it and writes ``results.json``.
 
-The epoch body (one batched env step after another until ``episodes_per_epoch`` episodes have
-ended: policy, env step, store and update, refill of done worlds) is ``hrl_loop.train_epoch``, a
+The epoch body (one batched env step after another until the run has ended ``(epoch + 1) *
+episodes_per_epoch`` episodes: policy, env step, store and update, refill of done worlds) is ``hrl_loop.train_epoch``, a
 function of ``hrl_loop.LoopCarry``; this module restores, validates, checkpoints and tests around
 it. Every piece is jitted once: one env step, one reset, one policy (epsilons are arguments;
 training and evaluation share it), one store-and-update; validation and test run the same
@@ -13,8 +13,9 @@ training and evaluation share it), one store-and-update; validation and test run
 
 Epochs, seeds, checkpoints, resume
 ----------------------------------
-- An epoch ends when ``episodes_per_epoch`` training episodes have ended; worlds in mid-episode
-  carry over into the next epoch. Episode i (over the whole run) is drawn from train seed
+- An epoch ends when the run's ended training episodes reach ``(epoch + 1) *
+  episodes_per_epoch`` (``hrl_loop.epoch_quota``: a step that ends several episodes at once
+  lends the surplus to the next epoch); worlds in mid-episode carry over into the next epoch. Episode i (over the whole run) is drawn from train seed
   ``seeds.train_seeds(1, i)`` (``rollout.episode_keys``); the policy key of env step t is
   ``fold_in(run_key, t)``.
 - After each epoch: greedy validation (both epsilons 0) on ``validation_episodes`` validation
