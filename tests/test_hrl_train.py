@@ -318,7 +318,7 @@ def test_a_fractional_update_rate_spreads_the_updates(first_run, tmp_path):
 def test_an_epoch_ends_the_runs_share_of_episodes():
     """``hrl_loop.epoch_quota``: epoch n ends when the run has ended (n + 1) x per-epoch
     episodes, so a batched step that ends several at once lends its surplus to the next epoch
-    (the H200 run of session 32 trained 2707 episodes in 20 epochs of 100 at 100 worlds without
+    (the H200 run of session 32 ended 2607 training episodes in 20 epochs of 100 at 100 worlds without
     it); one world ends exactly the per-epoch count; every epoch ends at least one."""
     from hclm_jax.training import hrl_loop
 

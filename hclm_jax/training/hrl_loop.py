@@ -166,7 +166,7 @@ def epoch_quota(config: HCLMConfig, epoch: int, episodes_started: int) -> tuple[
     resume's abandoned worlds count as never ended. An epoch ends at the first batched step
     where the run's ended episodes reach ``(epoch + 1) * episodes_per_epoch``, so the steps that
     end several episodes at once do not add up over the epochs: 20 epochs of 100 episodes are
-    2000 episodes and at most ``num_envs - 1`` more, where counting each epoch from 0 ran 2707 at
+    2000 episodes and at most ``num_envs - 1`` more, where counting each epoch from 0 ended 2607 at
     100 worlds and episodes of two steps (session 32, one H200). At least one episode. With one
     world (the ``cpu`` preset) every epoch ends exactly ``episodes_per_epoch``, as before."""
     per = config.hrl.episodes_per_epoch
