@@ -11,10 +11,10 @@ depend on the run's seed). What is shared is the work:
   worlds (flattened to S*B, the env's own batched program), one ``jit(vmap(store))`` and
   ``updates_per_step * num_envs`` calls of one ``jit(vmap(sampled_update))`` per env step update
   every seed;
-- a seed that has ended its epoch's episodes (``hrl_loop.epoch_quota``) waits (its worlds, replay and
-  parameters are kept by a mask, ``SeedPrograms``) until every seed has, so that the epoch
-  boundaries, epsilon / beta schedules and TSUS stages are each seed's own, as in its one-seed
-  run;
+- a seed that has ended its epoch's episodes (``hrl_loop.epoch_quota``) waits (its worlds,
+  replay and parameters are kept by a mask, ``SeedPrograms``) until every seed has, so that
+  the epoch boundaries, epsilon / beta schedules and TSUS stages are each seed's own, as in its
+  one-seed run;
 - validation, checkpoints, the test of the best epoch and ``results.json`` are per seed, in
   ``RUN_DIR/seed_S`` (``seed_dir``) with the one-seed layout (``experiments.evaluate`` or
   ``--option-checkpoint`` take such a directory); ``RUN_DIR/results.json`` holds the mean over
