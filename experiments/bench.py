@@ -418,10 +418,11 @@ def main(argv=None):
                    help="--what oracle: comma-separated task names (default: all twelve); "
                         "--what train: also project each HCLM row's protocol per cluttered task "
                         "from its episode lengths (bench_train.task_lengths; 'cluttered': all "
-                        "six)")
+                        "six) and each BC row's on the clean task of each "
+                        "(bench_train.bc_task_lengths)")
     p.add_argument("--reproject", default=None, metavar="FILE",
                    help="--what train: print the per-task projections (--tasks, default all "
-                        "six cluttered tasks) of the HCLM rows of an earlier --what train "
+                        "six cluttered tasks) of the HCLM and BC rows of an earlier --what train "
                         "JSON-lines file, e.g. a GPU's measured rates; compiles nothing")
     p.add_argument("--episodes", type=int, default=100, help="--what oracle: test episodes per task")
     p.add_argument("--batch-size", type=int, default=100, help="--what oracle: episodes run at once")

@@ -26,9 +26,10 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
     peak (``acting_gflops``: XLA's FLOPs of one world's decision);
   * the environment: the protocol's batched env steps (``HCLMConfig.num_envs`` worlds at a
     time, each refilled when its episode ends; BC: ``rollout_batch_size``) at the seconds per
-    batched primitive and per batched reset that ``--what env`` measured alone on one H200
-    (``GPU_ENV_BATCH_S``, interpolated in the batch size), times ``GPU_ENV_SLOWDOWN`` for an
-    H100; or, with ``--env-steps-per-s R``, every world-step at the fixed rate R.
+    batched primitive and per batched reset that ``--what env`` measured alone on one H100
+    (``H100_ENV_BATCH_S``, 64 and 100 worlds) and one H200 (``GPU_ENV_BATCH_S``, times
+    ``GPU_ENV_SLOWDOWN`` for an H100), interpolated in the batch size; or, with
+    ``--env-steps-per-s R``, every world-step at the fixed rate R.
 
   Episodes are ``EPISODE_LENGTH`` steps (HCLM) or ``BC_EPISODE_LENGTH`` (BC). The assumptions
   are written into every row. FLOPs come from XLA:CPU only (``flops_counted``: XLA:GPU leaves
@@ -39,8 +40,10 @@ each ``--online-rotations`` and ``--push-maps`` mode of the HCLM update), one ro
 - with ``--tasks``, each HCLM row's protocol again for each cluttered task named, from that
   task's episode lengths instead of ``EPISODE_LENGTH`` (``task_lengths``: training from the
   task's oracle, validation and test between the paper's HCLM length and the step limit;
-  ``by_task``); ``--reproject FILE`` does the same for the HCLM rows of an earlier run's JSON
-  lines (a GPU's measured rates), compiling nothing (``reproject``).
+  ``by_task``), and each BC row's for the clean task of each (``bc_task_lengths``: validation
+  and test between the clean oracle's length and the step limit; ``bc_by_task``);
+  ``--reproject FILE`` does the same for the HCLM and BC rows of an earlier run's JSON lines (a
+  GPU's measured rates), compiling nothing (``reproject``).
 
 Rows are printed and appended as JSON lines to ``--out`` (``"what": "train"``). The default
 preset's update compiles in minutes on a 2-core CPU and runs at about one update per minute
@@ -110,6 +113,11 @@ GPU_ENV_BATCH_S = {1: (1 / 5.5431, 0.2099), 256: (256 / 457.99, 0.0798),
 # Ours: an H100 has 3.35 TB/s of memory bandwidth against the H200's 4.8; MJX at these batch
 # sizes is bound by memory and kernel launches, so the H200's env seconds are scaled by 4.8 / 3.35.
 GPU_ENV_SLOWDOWN = 4.8 / 3.35
+# ``--what env`` on one H100 itself (session 33, docs/result-files/session33/h100/env_64_100.jsonl;
+# 12 blocks, kinematic moves, heightmap included): batch -> (s per batched primitive, s per
+# batched reset), used as they are. The H200 rows scaled by GPU_ENV_SLOWDOWN had given 0.39 and
+# 0.47 s per batched primitive there; measured 0.436 and 0.464.
+H100_ENV_BATCH_S = {64: (64 / 146.943, 0.1148), 100: (100 / 215.558, 0.0271)}
 # Issue 12's bound on one task's HCLM protocol on one H100 (a 30-minute lease less its start,
 # install and compiles), minutes: ``by_task``'s ``fit_updates_per_step_*``.
 LEASE_BOUND_MIN = 20.0
@@ -141,6 +149,12 @@ ORACLE_LENGTHS = {"cluttered-block-insertion": 1.04, "cluttered-place-red-in-gre
 # Training draws the high level uniformly (paper IV-F: epsilon 1 for the high level), so half its
 # steps push.
 TRAIN_PUSH_SHARE = 0.5
+# Per-task BC protocols (``bc_task_lengths``): each clean task's scripted oracle, mean episode
+# length on the 100 test seeds at batch 100, one H200 with kinematic moves (session 31, the same
+# files). BC clones these demos; the one default-preset BC run on a GPU so far (two-stream,
+# place-red-in-green, one H100, session 25) solved 99 of 100 test episodes at length 1.49.
+BC_ORACLE_LENGTHS = {"block-insertion": 1.0, "place-red-in-green": 1.44, "align-box-corner": 1.0,
+                     "stack-block-pyramid": 6.0, "block-stacking": 3.0, "packing-boxes": 5.29}
 
 
 # XLA:GPU's cost analysis leaves out the convolutions it hands to cuDNN (custom calls): one H200
@@ -203,13 +217,15 @@ def _timed(fn, args_fn, iters: int, profile_dir=None) -> float | None:
 
 
 def env_batch_seconds(batch: int) -> tuple[float, float]:
-    """(s per batched primitive, s per batched reset) at ``batch`` worlds on one H100: the H200
-    measurements of ``GPU_ENV_BATCH_S``, linear in the batch between measured sizes (flat
-    outside them), times ``GPU_ENV_SLOWDOWN``."""
-    sizes = sorted(GPU_ENV_BATCH_S)
-    step, reset = (float(np.interp(batch, sizes, [GPU_ENV_BATCH_S[b][i] for b in sizes]))
-                   for i in (0, 1))
-    return step * GPU_ENV_SLOWDOWN, reset * GPU_ENV_SLOWDOWN
+    """(s per batched primitive, s per batched reset) at ``batch`` worlds on one H100: linear in
+    the batch between measured sizes (flat outside them), over the H100's own measurements
+    (``H100_ENV_BATCH_S``) and the H200's (``GPU_ENV_BATCH_S``) times ``GPU_ENV_SLOWDOWN`` at
+    the sizes the H100 did not measure."""
+    points = {b: (t[0] * GPU_ENV_SLOWDOWN, t[1] * GPU_ENV_SLOWDOWN)
+              for b, t in GPU_ENV_BATCH_S.items()}
+    points.update(H100_ENV_BATCH_S)
+    sizes = sorted(points)
+    return tuple(float(np.interp(batch, sizes, [points[b][i] for b in sizes])) for i in (0, 1))
 
 
 def env_phase_seconds(episodes: float, length: float, batch: int,
@@ -222,13 +238,14 @@ def env_phase_seconds(episodes: float, length: float, batch: int,
     - At most ``batch`` episodes: one wave, which lasts as long as its longest episode:
       ``longest`` steps (default ``length``; the HCLM protocol passes the task's step limit,
       since some of 100 greedy episodes run to it).
+    - Either way a phase lasts at least ``longest`` steps (given): it ends with its longest
+      episode.
 
     One batched reset per ``batch`` episodes started, and one more."""
     step_s, reset_s = env_batch_seconds(batch)
-    if episodes <= batch:
-        steps = length if longest is None else max(length, longest)
-    else:
-        steps = np.ceil(episodes * length / batch) + length
+    steps = length if episodes <= batch else np.ceil(episodes * length / batch) + length
+    if longest is not None:
+        steps = max(steps, longest)
     resets = np.ceil(episodes / batch) + 1
     return float(steps * step_s + resets * reset_s)
 
@@ -264,7 +281,8 @@ def measured_projection(row: dict, act_chunk: int | None = None) -> dict:
     """The protocol's wall seconds from the rates ``row`` measured on this device (``--iters``
     > 0) instead of FLOPs at a share of a peak: its ``projected_updates`` at the measured
     ``updates_per_s``, its ``projected_env_steps`` at the measured world-decisions/s of
-    ``act_chunk`` (HCLM; BC: the FLOP-based acting, a few seconds), and the same env seconds as
+    ``act_chunk`` (HCLM; BC: the FLOP-based acting, a few seconds, which a GPU row's FLOPs
+    undercount: ``measured_acting`` says "gpu-flops-undercounted"), and the same env seconds as
     ``projection`` (the GPU env model, or ``--env-steps-per-s``: on a CPU the total mixes this
     device's network rates with a GPU's env). Empty without a measured update rate."""
     ups = row.get("updates_per_s")
@@ -273,8 +291,11 @@ def measured_projection(row: dict, act_chunk: int | None = None) -> dict:
     update_s = row["projected_updates"] / ups
     act_rate = (row.get("act_decisions_per_s") or {}).get(act_chunk)
     act_s = row["projected_env_steps"] / act_rate if act_rate else row["projected_act_s"]
+    # a GPU row's acting FLOPs leave out cuDNN's convolutions (``flops_counted``): labelled
+    acting = ("measured" if act_rate else "flops" if row.get("flops_counted", flops_counted())
+              else "gpu-flops-undercounted")
     return {"measured_update_s": update_s, "measured_act_s": act_s,
-            "measured_acting": "measured" if act_rate else "flops",
+            "measured_acting": acting,
             "measured_total_min": (update_s + act_s + row["projected_env_s"]) / 60.0}
 
 
@@ -407,14 +428,81 @@ def _row_share(assumptions: dict, measured: float) -> dict:
     return assumptions if assumptions["share"] is not None else {**assumptions, "share": measured}
 
 
+def bc_config(row: dict):
+    """The ``TrainConfig`` of a BC row: its preset and method, with its transport correlation."""
+    cfg = bc_train.preset_config(row["preset"], method=row["algorithm"].removeprefix("bc-"))
+    if row.get("correlation") not in (None, cfg.network.correlation):
+        cfg = dataclasses.replace(cfg, network=dataclasses.replace(
+            cfg.network, correlation=row["correlation"]))
+    return cfg
+
+
+def bc_protocol(row: dict, cfg, length: float, assumptions: dict,
+                longest: float | None = None) -> dict:
+    """``projection`` and ``measured_projection`` fields of the BC protocol of ``cfg`` (a
+    ``TrainConfig``) for ``row`` (a ``bench_bc`` row: its FLOPs, the option's acting GFLOP and
+    any measured rate): ``cfg.steps`` updates, ``cfg.steps // cfg.eval_every`` validations of
+    ``cfg.eval_episodes`` and a test of ``cfg.test_episodes`` episodes of ``length`` steps,
+    ``cfg.rollout_batch_size`` at a time, each phase lasting at least ``longest`` steps
+    (``env_phase_seconds``). ``assumptions`` must hold the share."""
+    b = cfg.rollout_batch_size
+    phases = ([(cfg.eval_episodes, length, b, longest)] * (cfg.steps // cfg.eval_every)
+              + [(cfg.test_episodes, length, b, longest)])
+    out = projection(row["gflop"], cfg.steps, phases, row["act_gflop_option"], **assumptions)
+    out.update(measured_projection({**row, **out}))
+    return out
+
+
+def bc_task_lengths(task: str) -> dict:
+    """Validation and test episode lengths (env steps) of ``task``'s BC protocol for ``--tasks``
+    (a cluttered name stands for its clean task, on which its option is cloned): ``eval_low``,
+    the clean oracle's mean length (``BC_ORACLE_LENGTHS``: a policy that solves every episode
+    as the demos do), and ``eval_high``, the step limit (one that solves none); the step limit
+    where the oracle's length is not measured."""
+    from hclm_jax.env import tasks
+
+    limit = float(tasks.make(task).max_steps)
+    oracle = BC_ORACLE_LENGTHS.get(task)
+    return {"eval_low": limit if oracle is None else oracle, "eval_high": limit,
+            "oracle": oracle, "step_limit": limit}
+
+
+def bc_by_task(row: dict, tasks_, assumptions: dict) -> dict:
+    """{clean task: lengths (``bc_task_lengths``) and the protocol's minutes with every episode
+    at each length: ``h100_min_low``/``_high`` from FLOPs (only where this row's FLOPs count
+    every convolution; with their parts ``update_min_*``, ``act_min_*``, ``env_min_*``) and
+    ``dev_min_low``/``_high`` from the row's measured rate (with ``--iters`` > 0; with
+    ``measured_acting``, ``measured_projection``'s label of its acting seconds)} of a BC row,
+    for the clean tasks of ``tasks_`` (``tasks.clean_name``; each once, in order). A phase lasts
+    at least its episode length (one wave of ``rollout_batch_size`` worlds ends with its
+    longest episode)."""
+    from hclm_jax.env import tasks
+
+    assumptions = _row_share(assumptions, default_share(row["algorithm"], row["correlation"]))
+    cfg = bc_config(row)
+    out = {}
+    for task in dict.fromkeys(tasks.clean_name(t) for t in tasks_):
+        cell = bc_task_lengths(task)
+        for end in ("low", "high"):
+            length = cell[f"eval_{end}"]
+            proj = bc_protocol(row, cfg, length, assumptions, longest=math.ceil(length))
+            if row.get("flops_counted", flops_counted()):
+                cell[f"h100_min_{end}"] = proj["projected_total_min"]
+                for part in ("update", "act", "env"):
+                    cell[f"{part}_min_{end}"] = proj[f"projected_{part}_s"] / 60.0
+            if "measured_total_min" in proj:
+                cell[f"dev_min_{end}"] = proj["measured_total_min"]
+                cell["measured_acting"] = proj["measured_acting"]
+        out[task] = cell
+    return out
+
+
 def bench_bc(method: str, preset: str, iters: int, assumptions: dict, profile=None,
-             correlation: str | None = None) -> dict:
+             correlation: str | None = None, tasks_=()) -> dict:
     """One BC row (module doc); ``correlation`` (None: the preset's) replaces the transport's
-    ``TransporterConfig.correlation`` ("conv" or "fft")."""
-    cfg = bc_train.preset_config(preset, method=method)
-    if correlation is not None:
-        cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network,
-                                                                   correlation=correlation))
+    ``TransporterConfig.correlation`` ("conv" or "fft"); with ``tasks_``, also its per-task
+    projections (``bc_by_task``)."""
+    cfg = bc_config({"preset": preset, "algorithm": f"bc-{method}", "correlation": correlation})
     nets = bc_train.make_networks(cfg.network, cfg.bc.learning_rate)
     h, w = workspace.IMAGE_SHAPE
     n = 8
@@ -437,16 +525,15 @@ def bench_bc(method: str, preset: str, iters: int, assumptions: dict, profile=No
                                       _profile_dir(profile, f"bc-{method}", preset,
                                                    cfg.network.correlation))
     row.update(acting_gflops(option_config=cfg.network))
-    b, n = cfg.rollout_batch_size, BC_EPISODE_LENGTH
-    phases = [(cfg.eval_episodes, n, b)] * (cfg.steps // cfg.eval_every) + [
-        (cfg.test_episodes, n, b)]
     assumptions = _row_share(assumptions, default_share(f"bc-{method}", cfg.network.correlation))
     row["share"] = assumptions["share"]
-    row.update(projection(row["gflop"], cfg.steps, phases, row["act_gflop_option"], **assumptions))
-    row.update(measured_projection(row))
+    row.update(bc_protocol(row, cfg, BC_EPISODE_LENGTH, assumptions))
     row["protocol"] = (f"{cfg.steps} updates at batch {cfg.batch_size}, {cfg.eval_episodes} "
                        f"validation episodes every {cfg.eval_every}, {cfg.test_episodes} test, "
-                       f"{b} episodes at a time")
+                       f"{cfg.rollout_batch_size} episodes at a time")
+    if tasks_:
+        row["by_task"] = bc_by_task({**row, "flops_counted": flops_counted()}, tasks_,
+                                    assumptions)
     return row
 
 
@@ -590,13 +677,14 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
     convolution; with its parts ``update_min_*``, ``act_min_*`` and ``env_min_*``, and
     ``fit_updates_per_step_*``: the largest ``updates_per_step`` at which that projection stays
     within ``LEASE_BOUND_MIN``, 0 where the acting and env steps alone exceed it) and
-    ``dev_min_low``/``_high`` from the row's measured rates (with ``--iters`` > 0)} of an HCLM
+    ``dev_min_low``/``_high`` from the row's measured rates (with ``--iters`` > 0; with
+    ``measured_acting``, ``measured_projection``'s label of its acting seconds)} of an HCLM
     row, ``row["preset"]``'s config at the row's replay batch (``scaled_batch``: the same
     samples per world-step)."""
-    config = scaled_batch(hrl_train.preset_config(row["preset"]), row.get("batch"))
     assumptions = _row_share(assumptions, default_share("hclm", row["push_maps"]))
     out = {}
     for task in tasks_:
+        config = scaled_batch(hrl_train.preset_config(row["preset"], task=task), row.get("batch"))
         lengths = task_lengths(task)
         cell = dict(lengths)
         for end in ("low", "high"):
@@ -611,18 +699,34 @@ def by_task(row: dict, tasks_, assumptions: dict) -> dict:
                     config.hrl.updates_per_step * max(left, 0.0) / cell[f"update_min_{end}"])
             if "measured_total_min" in proj:
                 cell[f"dev_min_{end}"] = proj["measured_total_min"]
+                cell["measured_acting"] = proj["measured_acting"]
             cell[f"updates_{end}"] = proj["projected_updates"]
         out[task] = cell
     return out
 
 
+def _min_range(cell: dict, prefix: str) -> str:
+    """"low-high" of a ``by_task`` / ``bc_by_task`` cell's ``{prefix}_min_*``, "-" if absent."""
+    if f"{prefix}_min_low" not in cell:
+        return "-"
+    return f"{cell[f'{prefix}_min_low']:.1f}-{cell[f'{prefix}_min_high']:.1f}"
+
+
 def print_by_task(row: dict) -> None:
+    if row["algorithm"] != "hclm":
+        print("    per clean task: validation and test episode lengths (low: the oracle's, high: "
+              "the step limit) -> H100 min (FLOPs) and dev min (measured rate), low-high")
+        for task, c in row["by_task"].items():
+            h100, dev = _min_range(c, "h100"), _min_range(c, "dev")
+            parts = (f"  (update/act/env {c['update_min_low']:.1f}/{c['act_min_low']:.1f}/"
+                     f"{c['env_min_low']:.1f} at low)" if "update_min_low" in c else "")
+            print(f"    {task:<31} {c['eval_low']:5.2f}-{c['eval_high']:5.2f}"
+                  f"  H100 {h100:>11}  dev {dev:>11}{parts}")
+        return
     print("    per task: train / validation episode lengths (low: the paper's HCLM, high: the "
           "step limit) -> H100 min (FLOPs) and dev min (measured rates), low-high")
     for task, c in row["by_task"].items():
-        h100 = (f"{c['h100_min_low']:.1f}-{c['h100_min_high']:.1f}" if "h100_min_low" in c
-                else "-")
-        dev = f"{c['dev_min_low']:.1f}-{c['dev_min_high']:.1f}" if "dev_min_low" in c else "-"
+        h100, dev = _min_range(c, "h100"), _min_range(c, "dev")
         parts = (f"  (update/act/env {c['update_min_high']:.1f}/{c['act_min_high']:.1f}/"
                  f"{c['env_min_high']:.1f} at high; {LEASE_BOUND_MIN:g} min at <= "
                  f"{c['fit_updates_per_step_low']:.2f}-{c['fit_updates_per_step_high']:.2f} "
@@ -634,10 +738,11 @@ def print_by_task(row: dict) -> None:
 def reproject(path, tasks_, out=None, record=None, *, share: float | None = None,
               peak_tflops: float = H100_PEAK_TFLOPS,
               env_steps_per_s: float | None = None) -> list[dict]:
-    """Per-task projections (``by_task``) of the HCLM rows of an earlier ``--what train`` JSON-
-    lines file (e.g. one a GPU wrote), compiling nothing: the rows' measured rates and, where
-    they were counted on a CPU, FLOPs. Rows are printed and, with ``out``, appended with
-    ``"reprojected_from"``. Raises ValueError for a file without HCLM rows."""
+    """Per-task projections (HCLM rows: ``by_task``; BC rows: ``bc_by_task``, on the clean
+    tasks of ``tasks_``) of the rows of an earlier ``--what train`` JSON-lines file (e.g. one a
+    GPU wrote), compiling nothing: the rows' measured rates and, where they were counted on a
+    CPU, FLOPs, at today's presets and env model. Rows are printed and, with ``out``, appended
+    with ``"reprojected_from"``. Raises ValueError for a file without an HCLM or BC row."""
     import json
 
     assumptions = {"share": share, "peak_tflops": peak_tflops, "env_steps_per_s": env_steps_per_s}
@@ -649,20 +754,27 @@ def reproject(path, tasks_, out=None, record=None, *, share: float | None = None
             row = json.loads(line)
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}:{n} is not a JSON line ({e})") from e
-        if row.get("what") != "train" or row.get("algorithm") != "hclm" or "gflop" not in row:
+        if row.get("what") != "train" or row.get("algorithm") not in ALGORITHMS or (
+                "gflop" not in row):
             continue
-        # JSON made act_chunk keys strings
-        row["act_decisions_per_s"] = {int(k): v for k, v in
-                                      (row.get("act_decisions_per_s") or {}).items()}
-        row = {**row, "by_task": by_task(row, tasks_, assumptions), "reprojected_from": str(path)}
-        print(f"hclm {row['preset']} {row.get('online_rotations')}:{row['push_maps']} "
+        if row["algorithm"] == "hclm":
+            # JSON made act_chunk keys strings
+            row["act_decisions_per_s"] = {int(k): v for k, v in
+                                          (row.get("act_decisions_per_s") or {}).items()}
+            cells = by_task(row, tasks_, assumptions)
+            label = f"{row.get('online_rotations')}:{row['push_maps']}"
+        else:
+            cells = bc_by_task(row, tasks_, assumptions)
+            label = f"corr:{row['correlation']}"
+        row = {**row, "by_task": cells, "reprojected_from": str(path)}
+        print(f"{row['algorithm']} {row['preset']} {label} "
               f"({row.get('device', '?')}, {row.get('updates_per_s') or '-'} updates/s)")
         print_by_task(row)
         rows.append(row)
         if record is not None:
             record(out, row)
     if not rows:
-        raise ValueError(f"{path} holds no HCLM row of --what train")
+        raise ValueError(f"{path} holds no HCLM or BC row of --what train")
     return rows
 
 
@@ -782,7 +894,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                                          replay_batch=rb)
                     else:
                         row = bench_bc(alg.removeprefix("bc-"), preset, iters, assumptions,
-                                       profile, correlation=variant)
+                                       profile, correlation=variant, tasks_=tasks)
                 except Exception as e:  # noqa: BLE001  (report, e.g. out of memory, and go on)
                     msg = _error_message(e)
                     row = {"what": "train", "algorithm": alg, "preset": preset, "error": msg}
@@ -806,6 +918,7 @@ def run(presets, algorithms, online_rotations, iters: int, out, *, share: float 
                     "episode_length_hclm": EPISODE_LENGTH,
                     "gpu_env_batch_s": {str(k): v for k, v in GPU_ENV_BATCH_S.items()},
                     "gpu_env_slowdown": GPU_ENV_SLOWDOWN,
+                    "h100_env_batch_s": {str(k): v for k, v in H100_ENV_BATCH_S.items()},
                     "episode_length_bc": BC_EPISODE_LENGTH, "push_share": push_share,
                     "bootstrap_share": bootstrap_share})
                 rows.append(row)

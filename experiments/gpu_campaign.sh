@@ -10,8 +10,10 @@
 #               GPU) or default (the paper's sizes: with the FFT transport correlation one H100
 #               ran two-stream BC at 10-17 updates/s, so its 6000 updates take 6-10 minutes,
 #               session 25; HCLM's full protocol alone took 16.4 min on one H200 on
-#               cluttered-block-insertion with the oracle option, session 32, so BC and HCLM
-#               together do not fit a lease)
+#               cluttered-block-insertion with the oracle option, session 32, and 16.9 min
+#               on one H100 on cluttered-block-stacking at the default preset's 0.11 updates
+#               per world-step on the long-horizon tasks, session 33, so BC and HCLM together
+#               do not fit a lease)
 #   $CAMPAIGN_BENCH_PRESETS: the presets of bench_train (default: PRESET), e.g. default,cpu
 #   DRY         1: a dry run with the small preset and the smallest settings of every job
 #               (tests/test_gpu_campaign.py runs it on CPU, so that the script cannot break

@@ -129,12 +129,12 @@ HRL_NEUTRAL_FIELDS = ("push_maps", "online_rotations", "act_chunk", "update_chun
 
 
 @functools.lru_cache(maxsize=None)
-def _preset_hrl(preset: str) -> dict:
-    """A preset's ``train.hrl`` as today's code builds it, flattened to dotted keys ({} where
-    it cannot be built here)."""
+def _preset_hrl(preset: str, task: str | None = None) -> dict:
+    """A preset's ``train.hrl`` on ``task`` as today's code builds it, flattened to dotted keys
+    ({} where it cannot be built here)."""
     try:
         from hclm_jax.training import checkpoints, hrl_train
-        return _dotted(checkpoints.to_jsonable(hrl_train.preset_config(preset).hrl))
+        return _dotted(checkpoints.to_jsonable(hrl_train.preset_config(preset, task=task).hrl))
     except (ImportError, ValueError, KeyError):
         return {}
 
@@ -152,7 +152,8 @@ def hrl_overrides(d: dict) -> list[str]:
     preset = d.get("preset")
     if not isinstance(hrl, dict) or not preset or not str(d.get("method", "")).startswith("hclm"):
         return []
-    theirs = _preset_hrl(str(preset))
+    task = d.get("task")
+    theirs = _preset_hrl(str(preset), task if isinstance(task, str) else None)
     if not theirs:
         return []
     mine = _dotted(hrl)

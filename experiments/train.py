@@ -254,8 +254,8 @@ def _hrl_config(args, pick_place_checkpoint):
     from hclm_jax.training import hrl_train
 
     cfg = hrl_train.preset_config(args.preset, pick_place_checkpoint, args.clip_weights,
-                                  progress=not args.no_progress, time_budget_s=_budget_s(args),
-                                  **_seed_fields(args))
+                                  args.task, progress=not args.no_progress,
+                                  time_budget_s=_budget_s(args), **_seed_fields(args))
     cfg = hrl_train.with_hrl(cfg, epochs=args.epochs, test_episodes=args.test_episodes,
                              validation_episodes=args.eval_episodes,
                              learning_rate=args.learning_rate,

@@ -1,5 +1,6 @@
 """``experiments.bench --what train``: XLA's cost and memory analysis of the updates."""
 import json
+import math
 
 import numpy as np
 import pytest
@@ -55,9 +56,15 @@ def test_env_seconds_follow_the_measured_batch_times():
     slow, (s1, r1), (s256, r256) = (bench_train.GPU_ENV_SLOWDOWN, bench_train.GPU_ENV_BATCH_S[1],
                                     bench_train.GPU_ENV_BATCH_S[256])
     assert bench_train.env_batch_seconds(256) == pytest.approx((s256 * slow, r256 * slow))
-    step, reset = bench_train.env_batch_seconds(64)  # linear between the batches measured
-    assert step == pytest.approx((s1 + (s256 - s1) * 63 / 255) * slow)
-    assert reset == pytest.approx((r1 + (r256 - r1) * 63 / 255) * slow)
+    assert bench_train.env_batch_seconds(1) == pytest.approx((s1 * slow, r1 * slow))
+    # the H100's own measurements as they are, linear between the batches measured
+    (s64, r64), (s100, _) = bench_train.H100_ENV_BATCH_S[64], bench_train.H100_ENV_BATCH_S[100]
+    assert bench_train.env_batch_seconds(64) == pytest.approx((s64, r64))
+    step, reset = bench_train.env_batch_seconds(32)
+    assert step == pytest.approx(s1 * slow + (s64 - s1 * slow) * 31 / 63)
+    assert reset == pytest.approx(r1 * slow + (r64 - r1 * slow) * 31 / 63)
+    assert bench_train.env_batch_seconds(80)[0] == pytest.approx(s64 + (s100 - s64) * 16 / 36)
+    step, reset = bench_train.env_batch_seconds(64)
     # 100 episodes of 8 steps on 64 worlds: ceil(800 / 64) = 13 steps + 8 for the last
     # episodes; ceil(100 / 64) = 2 batched resets + 1
     assert bench_train.env_phase_seconds(100, 8, 64) == pytest.approx(21 * step + 3 * reset)
@@ -67,6 +74,9 @@ def test_env_seconds_follow_the_measured_batch_times():
     assert bench_train.env_phase_seconds(100, 8, 100, 20) == pytest.approx(
         20 * step100 + 2 * reset100)
     assert bench_train.env_phase_seconds(100, 8, 64, 20) == bench_train.env_phase_seconds(100, 8, 64)
+    # more episodes than worlds too: the phase ends with its longest episode
+    # (ceil(200 / 64) + 2 = 6 steps of throughput, but one episode runs 20)
+    assert bench_train.env_phase_seconds(100, 2, 64, 20) == pytest.approx(20 * step + 3 * reset)
     fixed = bench_train.projection(10.0, 4, [(100, 8, 64)], 2.0, share=0.5, peak_tflops=100.0,
                                    env_steps_per_s=40.0)
     assert fixed["env_model"] == "fixed-rate" and fixed["projected_env_s"] == pytest.approx(20.0)
@@ -146,10 +156,27 @@ def test_a_bc_row_takes_the_correlation_asked_for_and_its_measured_share():
     """``--correlations fft`` on the small preset (whose own is "conv"): the row says so and
     projects at the share measured for that BC update."""
     (row,) = bench_train.run(["small"], ["bc-transporter"], ["touched"], iters=0, out=None,
-                             correlations=["fft"])
+                             correlations=["fft"], tasks=["cluttered-stack-block-pyramid",
+                                                          "stack-block-pyramid"])
     assert "error" not in row and row["algorithm"] == "bc-transporter"
     assert row["correlation"] == "fft" and row["gflop"] > 0
     assert row["assumptions"]["share"] == bench_train.H100_SHARE["bc-transporter:fft"]
+    # --tasks: the clean task of each, once; FLOP minutes (this CPU counts them), no rate timed
+    (cell,) = row["by_task"].values()
+    assert list(row["by_task"]) == ["stack-block-pyramid"] and "dev_min_low" not in cell
+    assert (cell["eval_low"], cell["eval_high"]) == (6.0, 12.0)  # the clean oracle, the limit
+    assert 0 < cell["h100_min_low"] < cell["h100_min_high"]
+    assert cell["h100_min_low"] == pytest.approx(
+        sum(cell[f"{p}_min_low"] for p in ("update", "act", "env")))
+    # the update minutes do not depend on the episodes; the env's follow the lengths
+    cfg = bench_train.bc_config(row)
+    assert cfg.network.correlation == "fft" and cfg.network.backbone == "resnet43"
+    assert cell["update_min_low"] == cell["update_min_high"] == pytest.approx(
+        row["projected_update_s"] / 60)
+    phases = [(cfg.eval_episodes, 6.0, cfg.rollout_batch_size, 6)] * (
+        cfg.steps // cfg.eval_every) + [(cfg.test_episodes, 6.0, cfg.rollout_batch_size, 6)]
+    assert cell["env_min_low"] == pytest.approx(
+        sum(bench_train.env_phase_seconds(*ph) for ph in phases) / 60)
     for method in ("transporter", "two-stream"):
         for corr in ("conv", "fft"):  # every BC row of every preset finds its share
             assert 0 < bench_train.default_share(f"bc-{method}", corr) < 1
@@ -206,6 +233,9 @@ def test_measured_projection_reads_the_measured_rates():
     assert got["measured_total_min"] == pytest.approx((250.0 + 30.0 + 50.0) / 60)
     flops = bench_train.measured_projection(row, 1)  # no rate measured for chunk 1
     assert flops["measured_act_s"] == 7.0 and flops["measured_acting"] == "flops"
+    # a GPU row's FLOPs leave out cuDNN's convolutions: its FLOP-based acting is labelled
+    gpu = bench_train.measured_projection({**row, "flops_counted": False}, 1)
+    assert gpu["measured_act_s"] == 7.0 and gpu["measured_acting"] == "gpu-flops-undercounted"
     assert bench_train.measured_projection({**row, "updates_per_s": None}) == {}
 
 
@@ -263,6 +293,7 @@ def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsy
     assert set(saved["by_task"]) == {"cluttered-block-insertion", "cluttered-packing-boxes"}
     for task, cell in saved["by_task"].items():
         lengths = bench_train.task_lengths(task)
+        hc = hrl_train.preset_config("default", task=task).hrl  # 0.11 on packing-boxes
         updates = hc.epochs * hc.episodes_per_epoch * lengths["train"] * hc.updates_per_step
         assert cell["updates_low"] == cell["updates_high"] == pytest.approx(updates)
         assert "h100_min_low" not in cell and cell["dev_min_low"] < cell["dev_min_high"]
@@ -278,10 +309,41 @@ def test_reproject_gives_each_task_its_protocol_from_a_saved_row(tmp_path, capsy
     path.write_text(json.dumps({"what": "env"}) + "\n")
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--reproject", str(path)])
-    assert "holds no HCLM row" in capsys.readouterr().err
+    assert "holds no HCLM or BC row" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         bench.main(["--what", "train", "--reproject", str(path), "--tasks", "block-insertion"])
     assert "takes cluttered tasks" in capsys.readouterr().err
+
+
+def test_reproject_gives_each_clean_task_a_bc_protocol_from_a_saved_row(tmp_path, capsys):
+    """A saved GPU BC row: each named task's clean task gets the default preset's 6000 updates
+    at the measured rate and its validations and test at the oracle's length (low) and the
+    step limit (high), all 100 episodes of a phase in one wave."""
+    from hclm_jax.training import bc_train
+
+    row = {"what": "train", "algorithm": "bc-two-stream", "preset": "default",
+           "correlation": "fft", "gflop": 170.0, "updates_per_s": 12.0,
+           "act_gflop_option": 13.0, "flops_counted": False, "device": "gpu: test"}
+    path = tmp_path / "rows.jsonl"
+    path.write_text(json.dumps(row) + "\n")
+    (out,) = bench_train.reproject(path, ["cluttered-packing-boxes", "block-insertion"])
+    assert list(out["by_task"]) == ["packing-boxes", "block-insertion"]
+    cfg = bc_train.preset_config("default", method="two-stream")
+    assert cfg.rollout_batch_size == cfg.eval_episodes == cfg.test_episodes == 100
+    flops_per_s = bench_train.H100_SHARE["bc-two-stream:fft"] * bench_train.H100_PEAK_TFLOPS * 1e12
+    for task, cell in out["by_task"].items():
+        assert "h100_min_low" not in cell and cell["dev_min_low"] < cell["dev_min_high"]
+        assert cell["measured_acting"] == "gpu-flops-undercounted"  # a GPU row's FLOPs
+        for end in ("low", "high"):
+            n = cell[f"eval_{end}"]
+            phases = cfg.steps // cfg.eval_every + 1
+            env_s = phases * bench_train.env_phase_seconds(100, n, 100, math.ceil(n))
+            act_s = 13.0e9 * phases * 100 * n / flops_per_s
+            assert cell[f"dev_min_{end}"] == pytest.approx((6000 / 12.0 + act_s + env_s) / 60)
+    assert out["by_task"]["packing-boxes"]["eval_low"] == bench_train.BC_ORACLE_LENGTHS[
+        "packing-boxes"]
+    assert out["by_task"]["block-insertion"]["eval_high"] == 3.0  # its step limit
+    assert "bc-two-stream default corr:fft" in capsys.readouterr().out
 
 
 def test_a_larger_replay_batch_keeps_the_samples_per_world_step(hclm_rows):
@@ -318,7 +380,7 @@ def test_scaled_batch_and_its_list_are_checked():
 def test_reproject_reads_a_saved_rows_replay_batch(tmp_path):
     """A GPU row measured at batch 32 (``--replay-batches 32``) reprojects at batch 32: a quarter
     of the default preset's updates per task."""
-    hc = hrl_train.preset_config("default").hrl
+    hc = hrl_train.preset_config("default", task="cluttered-packing-boxes").hrl
     row = {"what": "train", "algorithm": "hclm", "preset": "default", "push_maps": "needed",
            "gflop": 2000.0, "updates_per_s": 5.0, "act_gflop_dlan": 50.0, "act_gflop_high": 1.0,
            "act_gflop_option": 10.0, "act_decisions_per_s": {str(hc.act_chunk): 200.0},

@@ -103,6 +103,36 @@ def test_updates_at_spreads_a_fractional_rate_evenly():
             HRLConfig(updates_per_step=bad)
 
 
+def test_default_preset_updates_fewer_on_the_long_horizon_tasks():
+    """The default preset's ``updates_per_step`` is 0.11 on the three long-horizon tasks, clean
+    or cluttered, so that their protocol fits one GPU lease, and HRLConfig's 1 elsewhere; the
+    cpu and small presets keep their own on every task; ``experiments.train`` builds it from
+    ``--task`` and ``--set`` still wins; an unknown task is refused."""
+    from experiments import train
+    from hclm_jax.training import hclm_config
+
+    long = hclm_config.LONG_HORIZON_UPDATES_PER_STEP
+    assert long == 0.11
+    for task in ("cluttered-stack-block-pyramid", "cluttered-block-stacking",
+                 "cluttered-packing-boxes", "block-stacking"):
+        assert hrl_train.preset_config("default", task=task).hrl.updates_per_step == long
+        assert hrl_train.preset_config("cpu", task=task).hrl.updates_per_step == 2
+        assert hrl_train.preset_config("small", task=task).hrl.updates_per_step == 1
+    for task in ("cluttered-block-insertion", "cluttered-place-red-in-green",
+                 "cluttered-align-box-corner", None):
+        assert hrl_train.preset_config("default", task=task).hrl.updates_per_step == 1
+    with pytest.raises(ValueError, match="unknown task 'block-jenga'"):
+        hrl_train.preset_config("default", task="block-jenga")
+    base = ["--task", "cluttered-block-stacking", "--preset", "default", "--options", "oracle"]
+    assert train._hrl_config(train.parse_args(base), None).hrl.updates_per_step == long
+    assert train._hrl_config(train.parse_args(
+        base + ["--set", "train.hrl.updates_per_step=1"]), None).hrl.updates_per_step == 1
+    # only the update rate differs, and only where the task is long
+    short = hrl_train.preset_config("default", task="cluttered-block-insertion")
+    stacking = hrl_train.preset_config("default", task="cluttered-block-stacking")
+    assert hrl_train.with_hrl(stacking, updates_per_step=1) == short
+
+
 def test_config_checks():
     cfg = hrl_train.preset_config("small")
     assert cfg.obs_stride == 4 and cfg.train.dlan.image_shape == (80, 40)

@@ -253,6 +253,14 @@ def test_an_hclm_run_with_train_hrl_overrides_is_labelled_and_kept_out_of_the_hc
     assert report.hrl_overrides({**labels, "config": {"train": {"hrl": fewer}}}) == [
         "replay.batch_size=16", "updates_per_step=0.8"]
     assert report.hrl_overrides({**labels, "method": "two-stream", "config": {"train": {"hrl": fewer}}}) == []
+    # a default-preset run is compared with its own task's preset: 0.11 updates per world-step
+    # is the long-horizon tasks' default, an override on a short task
+    default = checkpoints.to_jsonable(hrl_train.preset_config(
+        "default", task="cluttered-block-stacking").hrl)
+    at_default = {**labels, "preset": "default", "config": {"train": {"hrl": default}}}
+    assert report.hrl_overrides({**at_default, "task": "cluttered-block-stacking"}) == []
+    assert report.hrl_overrides({**at_default, "task": "cluttered-block-insertion"}) == [
+        "updates_per_step=0.11"]
     out = tmp_path / "report.md"
     assert report.main(["--runs", str(runs), "--out", str(out)]) == 0
     text = out.read_text()

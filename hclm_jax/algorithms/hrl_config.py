@@ -181,7 +181,10 @@ class HRLConfig:
       test_episodes: episodes on test seeds for the best checkpoint. Paper: 100.
       updates_per_step: gradient updates per world-step (per transition added), a positive
         number: ``updates_at`` spreads a fractional rate evenly over the batched env steps
-        (0.5 at one world: one update every second step). Ours: 1 (the paper gives no value).
+        (0.5 at one world: one update every second step). Ours: 1 (the paper gives no value);
+        the ``default`` preset's is 0.11 on the long-horizon tasks
+        (``hclm_config.LONG_HORIZON_UPDATES_PER_STEP``, so that their protocol fits one GPU
+        lease).
       target_update_period: gradient updates between hard copies of the online DLAN parameters
         into the target parameters used for max_a' Q(o_t, a'). Ours: 100. The paper does not say
         whether it uses a target network.

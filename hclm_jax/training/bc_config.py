@@ -53,7 +53,11 @@ class TrainConfig:
       eval_episodes: validation episodes (validation seeds) per validation; 0 skips validation
         and the latest checkpoint is also the best. DESIGN: 100.
       test_episodes: test episodes (test seeds) of the final test. Paper: 100.
-      rollout_batch_size: episodes run at once in validation and test.
+      rollout_batch_size: episodes run at once in validation and test (worlds stepped
+        together; results do not depend on it, ``rollout.episode_loop``). Default 100, all of
+        a validation's or test's episodes in one wave (ours; 50 until session 34: one H100
+        steps 100 worlds in 0.464 s against 0.436 s for 64, so a wave of 100 halves the
+        validation's env time; docs/design-notes.md "BC validations in one wave").
       seed: seed of parameter init, batch sampling and augmentation.
       seeds: several seeds trained in one run (ours; issue 16 item 2): each seed's parameters,
         optimizer state and sampling keys are those of a run with ``seed`` = that seed, held
@@ -84,7 +88,7 @@ class TrainConfig:
     eval_every: int = 1000
     eval_episodes: int = 100
     test_episodes: int = 100
-    rollout_batch_size: int = 50
+    rollout_batch_size: int = 100
     seed: int = 0
     seeds: tuple[int, ...] = ()
     time_budget_s: float = 0.0

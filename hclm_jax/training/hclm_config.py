@@ -23,11 +23,23 @@ CPU_OBS_STRIDE = 4
 CPU_EPOCHS = 6
 CPU_EPISODES_PER_EPOCH = 20
 CPU_LEARNING_RATE = 1e-3  # DLAN's Adam step size at the ``cpu`` preset (preset_config)
+CPU_UPDATES_PER_STEP = 2  # updates per world-step at the ``cpu`` preset (preset_config)
 BEST_METRIC = "eval/success_rate"
 RESULTS_FILE = "results.json"
 ORACLE = "oracle"  # ``pick_place_policy="oracle"``: the task's scripted oracle as the option
 # ``HCLMConfig.option_network``: the kind of BC run ``pick_place_checkpoint`` must be.
 OPTION_NETWORKS = ("transporter", "grconvnet")
+# ``default`` preset's ``updates_per_step`` on the long-horizon tasks, clean or cluttered (ours;
+# the paper gives no update rate; docs/design-notes.md "Fewer updates on the long-horizon
+# tasks"): their training episodes run up to 20 steps, 5-10 times the short tasks', so at
+# HRLConfig's 1 update per world-step the protocol's updates alone project 35-51 minutes on one
+# H100, above issue 12's 20 for the whole protocol. 0.11 is ``experiments.bench --what train
+# --tasks cluttered``'s largest rate that fits 20 minutes at the step limit on all three
+# (fit_updates_per_step_high: 0.11, 0.11, 0.12). Measured at this rate: cluttered-block-stacking
+# with the oracle option, 84 of 100 test episodes against the oracle alone's 29, the protocol in
+# 16.9 minutes with its compiles on one H100 (session 33, docs/results.md).
+LONG_HORIZON_TASKS = ("stack-block-pyramid", "block-stacking", "packing-boxes")
+LONG_HORIZON_UPDATES_PER_STEP = 0.11
 
 
 # -- config ---------------------------------------------------------------------------------------
@@ -161,8 +173,10 @@ class HCLMConfig:
 
 
 def preset_config(preset: str = "default", pick_place_checkpoint: str | None = None,
-                  clip_weights: str | None = None, **overrides) -> HCLMConfig:
-    """``HCLMConfig`` of a preset, with top-level field overrides (None values are ignored).
+                  clip_weights: str | None = None, task: str | None = None,
+                  **overrides) -> HCLMConfig:
+    """``HCLMConfig`` of a preset for ``task`` (None: a short task's), with top-level field
+    overrides (None values are ignored). Raises ValueError for an unknown preset or task.
 
     - ``default`` (one GPU): DLAN at full resolution with the published widths (CLIP RN50 if
       ``clip_weights`` is given, else the lighter RGB encoder), 100 envs, HRLConfig's defaults
@@ -171,7 +185,9 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
       use them, 8 at a time) and ``push_maps="needed"`` with HRLConfig's ``update_chunk`` 4:
       on one H200 (session 27) that update ran 13.07 updates/s against 11.53 for ``"batch"``
       (every transition's maps), 10.57 with chunk 2 and 10.86 with chunk 8; ``"push-transitions"``,
-      which runs the transitions in turn, ran 4.89 (session 22; docs/results.md).
+      which runs the transitions in turn, ran 4.89 (session 22; docs/results.md). On the
+      ``LONG_HORIZON_TASKS`` ``updates_per_step`` is ``LONG_HORIZON_UPDATES_PER_STEP`` (0.11):
+      the protocol then fits one GPU lease (``preset_updates_per_step``).
     - ``small`` (2-core CPU smoke run, minutes): DLAN on the heightmap subsampled by 4 (80 x 40),
       widths 4 (high level 8), 2 envs, 2 epochs x 2 episodes, 2 validation and 2 test episodes,
       replay 64, batch 2, updates from 2 transitions on, tau 1, target period 10.
@@ -200,7 +216,8 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                                                    depth_width=width),
                         image_shape=(h // stride, w // stride), high_width=4 * width,
                         high_hidden=4 * width)
-        hc = HRLConfig(tau=1, learning_rate=CPU_LEARNING_RATE, updates_per_step=2,
+        hc = HRLConfig(tau=1, learning_rate=CPU_LEARNING_RATE,
+                       updates_per_step=preset_updates_per_step(preset, task),
                        epochs=CPU_EPOCHS, episodes_per_epoch=CPU_EPISODES_PER_EPOCH,
                        validation_episodes=10, test_episodes=100, target_update_period=50,
                        seq=SEQConfig(sigma_x=1.0, sigma_y=0.5, k_x=2, k_y=1),
@@ -216,6 +233,7 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
                         image_shape=(h // stride, w // stride), high_width=8, high_hidden=8)
         hc = HRLConfig(tau=1, epochs=2, episodes_per_epoch=2, validation_episodes=2,
                        test_episodes=2, target_update_period=10,
+                       updates_per_step=preset_updates_per_step(preset, task),
                        exploration=ExplorationConfig(push_epsilon_decay_epochs=2.0),
                        replay=ReplayConfig(buffer_size=64, batch_size=2, min_size=2))
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=2, obs_stride=stride,
@@ -226,10 +244,23 @@ def preset_config(preset: str = "default", pick_place_checkpoint: str | None = N
         # docs/design-notes.md, issue 12 item 5 ("Acting runs each network only on the worlds
         # that use it"); push maps for the rows the loss reads, 4 rows per pass ("Only the
         # rows each pass needs": the fastest update an H200 timed, session 27)
-        hc = HRLConfig(act_chunk=8, push_maps="needed")
+        hc = HRLConfig(act_chunk=8, push_maps="needed",
+                       updates_per_step=preset_updates_per_step(preset, task))
         base = HCLMConfig(train=HRLTrainConfig(dlan=dl, hrl=hc), num_envs=100,
                           obs_stride=1, pick_place_checkpoint=pick_place_checkpoint)
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def preset_updates_per_step(preset: str, task: str | None = None) -> float:
+    """``updates_per_step`` of ``preset`` on ``task``: ``LONG_HORIZON_UPDATES_PER_STEP`` for the
+    ``default`` preset on a ``LONG_HORIZON_TASKS`` task (clean or cluttered), else the preset's
+    own (the cpu preset's 2, HRLConfig's 1 otherwise). Raises ValueError for an unknown task."""
+    long_task = task is not None and tasks.clean_name(task) in LONG_HORIZON_TASKS
+    if preset == "cpu":
+        return CPU_UPDATES_PER_STEP
+    if preset == "default" and long_task:
+        return LONG_HORIZON_UPDATES_PER_STEP
+    return HRLConfig.updates_per_step
 
 
 def with_hrl(config: HCLMConfig, **hrl_overrides) -> HCLMConfig:

@@ -453,6 +453,7 @@ def run_pipeline(task_name: str, preset: str = "default", run_dir: str | os.Path
               if k in overrides}
     if overrides:
         raise ValueError(f"unknown overrides {sorted(overrides)}")
-    cfg = preset_config(preset, pick_place_checkpoint, clip_weights, progress=progress, **top)
+    cfg = preset_config(preset, pick_place_checkpoint, clip_weights, task_name,
+                        progress=progress, **top)
     cfg = with_settings(as_method(with_hrl(cfg, **hrl_kw), method), settings, task_name)
     return run_hclm(task_name, cfg, run_dir or f"runs/{task_name}-{method}", resume=resume)

@@ -37,6 +37,11 @@ def _split(name: str) -> tuple[str, bool]:
     return name, False
 
 
+def clean_name(name: str) -> str:
+    """The clean task of ``name`` (``cluttered-X`` -> ``X``); ValueError for an unknown task."""
+    return _split(name)[0]
+
+
 def default_config(name: str):
     """A fresh default config of task ``name`` (clean and cluttered share one config type)."""
     base, _ = _split(name)

@@ -1,0 +1,8 @@
+#!/bin/bash
+R=/tmp/gn
+cat $R/job.log 2>/dev/null
+for f in $R/*.log; do [ -f $f ] && { echo "--- $f"; tail -n 4 $f; }; done
+nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader 2>/dev/null
+cp /tmp/wn/cbs-hclm/metrics.jsonl $R/cbs-hclm.metrics.partial.jsonl 2>/dev/null
+tar czf $OUT/gn.tgz -C /tmp gn 2>/dev/null
+ls -la $OUT
