@@ -1,0 +1,11 @@
+#!/bin/bash
+# Poll of next-gpu/job.sh (copy both into an ignored .gpusnapNN/ that every call carries).
+# Drops the autotuner warnings that fill the logs.
+R=/tmp/gn
+cat $R/job.log 2>/dev/null
+for f in $R/*.log; do [ -f $f ] && { echo "--- $f"; grep -v cuda_timer $f | tail -n 4; }; done
+nvidia-smi --query-gpu=utilization.gpu,memory.used,clocks.sm --format=csv,noheader 2>/dev/null
+cp /tmp/wn/bs-two-stream/metrics.jsonl $R/bc.metrics.partial.jsonl 2>/dev/null
+cp /tmp/wn/cbs-hclm-bc/metrics.jsonl $R/hclm.metrics.partial.jsonl 2>/dev/null
+tar czf $OUT/gn.tgz -C /tmp gn 2>/dev/null
+ls -la $OUT
