@@ -30,6 +30,8 @@ log "start (0) bc_rate, autotune cache $ATC"
 XLA_FLAGS="$AT" BC_RATE_PROFILE=$R/profile0 timeout -k 10 420 python3 $RATE \
   $R/bc_rate0.jsonl two-stream:3:40 > $R/bc_rate0.log 2>&1
 log "end (0) rc=$?"
+python3 docs/result-files/session36/cpu/trace_summary.py "$(find $R/profile0 -name perfetto_trace.json.gz | head -n 1)" 2 \
+  > $R/trace0.json 2>&1
 log "start (0b) bc_rate, jax cache off, autotune cache warm"
 XLA_FLAGS="$AT" HCLM_JAX_CACHE=off timeout -k 10 360 python3 $RATE \
   $R/bc_rate0b.jsonl two-stream:3:40 > $R/bc_rate0b.log 2>&1
