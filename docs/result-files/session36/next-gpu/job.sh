@@ -11,6 +11,9 @@
 # (0b) the same in a new process with the JAX compilation cache off and $ATC warm: how much of
 #      the 272 s compile is autotuning that a shared autotune cache saves for every later
 #      program of the lease (BC's update, its policy, HCLM's).
+# (0f) the same with one flat Adam per network (next-gpu/bc_rate_flat.py: the same math with
+#      a third of the argument buffers and a quarter fewer fusions): faster if the host is
+#      what limits the update.
 # (0c) the same with autotuning off (--xla_gpu_autotune_level=0): its compile and its rate.
 # (1)  the full two-stream BC protocol on block-stacking with $ATC, for what the lease has left.
 # Unknown XLA flags abort a process at start: each step's rc and log say so, the next step runs.
@@ -36,6 +39,10 @@ log "start (0b) bc_rate, jax cache off, autotune cache warm"
 XLA_FLAGS="$AT" HCLM_JAX_CACHE=off timeout -k 10 360 python3 $RATE \
   $R/bc_rate0b.jsonl two-stream:3:40 > $R/bc_rate0b.log 2>&1
 log "end (0b) rc=$?"
+log "start (0f) bc_rate_flat (one flat Adam per network), autotune cache warm"
+XLA_FLAGS="$AT" timeout -k 10 360 python3 docs/result-files/session36/next-gpu/bc_rate_flat.py \
+  $R/bc_rate0f.jsonl two-stream:3:40 > $R/bc_rate0f.log 2>&1
+log "end (0f) rc=$?"
 log "start (0c) bc_rate, jax cache off, autotune level 0"
 XLA_FLAGS="--xla_gpu_autotune_level=0" HCLM_JAX_CACHE=off timeout -k 10 360 python3 $RATE \
   $R/bc_rate0c.jsonl two-stream:3:40 > $R/bc_rate0c.log 2>&1
