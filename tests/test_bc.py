@@ -151,3 +151,39 @@ def test_bc_place_overfits_tiny_dataset(tiny_dataset):
                             place_rotations=1, crop_size=8, pad=4)
     accuracy, steps, loss = _overfit(PlaceNet(cfg), x, places, (picks,))
     assert accuracy == 1.0, (steps, loss)
+
+
+def test_flat_adam_gives_the_per_leaf_adams_updates_and_keeps_frozen_leaves():
+    """``make_optimizer(..., flat=True)`` (``BCConfig.flat_optimizer``): the same parameters as
+    one Adam per leaf after several steps, the CLIP trunk's leaves untouched and without state,
+    and one (mu, nu) pair of vectors instead of one per leaf."""
+    rng = np.random.default_rng(0)
+    params = {"head": {"kernel": jnp.asarray(rng.normal(size=(3, 3, 4, 5)), jnp.float32),
+                       "bias": jnp.asarray(rng.normal(size=(5,)), jnp.float32)},
+              "clip_trunk": {"conv": {"kernel": jnp.asarray(rng.normal(size=(2, 7)), jnp.float32)}},
+              "other": {"w": jnp.asarray(rng.normal(size=(6,)), jnp.float32)}}
+    runs = {}
+    for flat in (False, True):
+        opt = bc.make_optimizer(1e-2, params, flat)
+        p, state = params, opt.init(params)
+        for i in range(4):
+            grads = jax.tree.map(lambda a: jnp.asarray(
+                np.random.default_rng(i).normal(size=a.shape), jnp.float32), p)
+            updates, state = opt.update(grads, state, p)
+            p = optax.apply_updates(p, updates)
+        runs[flat] = (p, state)
+    for a, b in zip(jax.tree.leaves(runs[False][0]), jax.tree.leaves(runs[True][0])):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(runs[True][0]["clip_trunk"]["conv"]["kernel"],
+                                  params["clip_trunk"]["conv"]["kernel"])
+    assert not np.allclose(runs[True][0]["head"]["bias"], params["head"]["bias"])
+    trained = 3 * 3 * 4 * 5 + 5 + 6
+    flat_state = [x for x in jax.tree.leaves(runs[True][1]) if x.ndim > 0]
+    assert sorted(x.size for x in flat_state) == [trained, trained]
+    assert len([x for x in jax.tree.leaves(runs[False][1]) if x.ndim > 0]) == 2 * 3
+
+
+def test_flat_optimizer_is_a_checked_config_field():
+    assert bc.BCConfig(flat_optimizer=True).flat_optimizer
+    with pytest.raises(ValueError, match="flat_optimizer"):
+        bc.BCConfig(flat_optimizer="yes")

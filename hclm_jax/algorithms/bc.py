@@ -63,14 +63,23 @@ class BCConfig:
       learning_rate: Adam step size. Ravens/paper: 1e-4.
       augment: apply ``augment`` to every training sample (Ravens: yes).
       augmentation: its settings.
+      flat_optimizer: run Adam over one flat vector of each network's trainable parameters
+        (``optax.flatten``) instead of one Adam per parameter leaf. Same math (Adam is
+        elementwise; a test checks the parameters agree), far fewer kernels and buffers per
+        update: XLA:CPU's default two-stream update has 3375 fusions instead of 4433 and 599
+        argument buffers instead of 1767 (docs/design-notes.md "Flat Adam"). Ours; default
+        False (per-leaf) until a GPU run shows the flat one faster.
     """
 
     learning_rate: float = 1e-4
     augment: bool = True
     augmentation: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
+    flat_optimizer: bool = False
 
     def __post_init__(self):
         check.above(self, "learning_rate", 0)
+        check.boolean(self, "augment")
+        check.boolean(self, "flat_optimizer")
 
 
 @chex.dataclass(frozen=True)
@@ -188,10 +197,18 @@ def augment(key: jax.Array, images: Any, pixels: jax.Array,
     return warped, new_pixels, transform, applied
 
 
-def make_optimizer(learning_rate: float, params: Any) -> optax.GradientTransformation:
+def make_optimizer(learning_rate: float, params: Any,
+                   flat: bool = False) -> optax.GradientTransformation:
     """Adam for the trainable params; ``set_to_zero`` (no state, no update) for frozen CLIP
-    trunk params (``two_stream.frozen_mask``)."""
+    trunk params (``two_stream.frozen_mask``).
+
+    ``flat``: one Adam over the trainable leaves raveled into one vector (``optax.flatten``;
+    ``BCConfig.flat_optimizer``). Its state is two vectors (mu, nu) of all trainable
+    parameters instead of one pair per leaf, so a checkpoint of one layout does not restore
+    into the other.
+    """
     labels = jax.tree_util.tree_map(lambda f: "frozen" if f else "train",
                                     two_stream.frozen_mask(params))
+    adam = optax.adam(learning_rate)
     return optax.multi_transform(
-        {"train": optax.adam(learning_rate), "frozen": optax.set_to_zero()}, labels)
+        {"train": optax.flatten(adam) if flat else adam, "frozen": optax.set_to_zero()}, labels)

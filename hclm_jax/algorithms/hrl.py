@@ -165,8 +165,9 @@ class HRLAction(NamedTuple):
 
 
 def make_optimizer(config: HRLTrainConfig, params) -> optax.GradientTransformation:
-    """Adam(``hrl.learning_rate``) with the CLIP trunk frozen (``bc.make_optimizer``)."""
-    return bc.make_optimizer(config.hrl.learning_rate, params)
+    """Adam(``hrl.learning_rate``) with the CLIP trunk frozen (``bc.make_optimizer``), over one
+    flat vector if ``hrl.flat_optimizer``."""
+    return bc.make_optimizer(config.hrl.learning_rate, params, config.hrl.flat_optimizer)
 
 
 def init_train_state(key: Array, config: HRLTrainConfig, example_obs: Array,

@@ -173,6 +173,9 @@ class HRLConfig:
         quarter of the default epochs, by when the push epsilon has fallen halfway.
       learning_rate: Adam step size for DLAN. Ours: 1e-4 (the Transporter/BC value of DESIGN
         section 8).
+      flat_optimizer: DLAN's Adam over one flat vector of its trainable parameters
+        (``bc.make_optimizer(..., flat=True)``; see ``bc.BCConfig.flat_optimizer``): the same
+        updates with far fewer kernels and buffers. Ours; default False (per-leaf).
       huber_delta: Huber loss threshold for both TD losses. Ours: 1.0 (the usual DQN value;
         rewards lie in [-1, 1]).
       epochs: training epochs. Ours: 20.
@@ -276,6 +279,7 @@ class HRLConfig:
     gamma: float = 0.5
     tau: int = 5
     learning_rate: float = 1e-4
+    flat_optimizer: bool = False
     huber_delta: float = 1.0
     epochs: int = 20
     episodes_per_epoch: int = 100
@@ -314,7 +318,7 @@ class HRLConfig:
         check.one_of(self, "high_level", HIGH_LEVEL_MODES)
         check.one_of(self, "online_rotations", ONLINE_ROTATIONS)
         check.one_of(self, "push_maps", PUSH_MAPS)
-        for name in ("use_tsus", "use_seq", "pick_place_failure_bootstrap"):
+        for name in ("use_tsus", "use_seq", "pick_place_failure_bootstrap", "flat_optimizer"):
             check.boolean(self, name)
         check.real(self, "gamma", 0, 1, high_open=True)
         check.non_negative_int(self, "tau", note="epochs")

@@ -152,7 +152,8 @@ def load_agent(checkpoint: str | os.PathLike, step: int | str = "best", seed: in
     if seed is not None and seed != config.seed:
         raise checkpoints.CheckpointError(f"{root} holds seed {config.seed} only, not seed {seed}")
     ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)
-    nets = make_networks(config.network, config.bc.learning_rate)
+    nets = make_networks(config.network, config.bc.learning_rate,
+                         config.bc.flat_optimizer)
     state, meta = ckpt.restore(abstract_train_state(nets), step)
     return TransporterAgent.from_state(config.network, state), config, int(meta["step"])
 
@@ -170,7 +171,8 @@ def load_seed_agents(checkpoint: str | os.PathLike, step: int | str = "best",
     if not config.seeds:
         agent, _, st = load_agent(path, step)
         return [(config.seed, agent, st)]
-    nets = make_networks(config.network, config.bc.learning_rate)
+    nets = make_networks(config.network, config.bc.learning_rate,
+                         config.bc.flat_optimizer)
     n = len(config.seeds)
     abstract = abstract_train_state(nets, n)
     ckpt = checkpoints.CheckpointManager(root, None, metric=BEST_METRIC)

@@ -187,7 +187,8 @@ class Learner:
 def transporter_learner(config: TrainConfig, init_fn: Callable | None = None) -> Learner:
     """``Learner`` of the pick and place nets of ``config.network`` (Transporter or two-stream);
     ``init_fn``: ``init_train_state``'s network initialiser."""
-    nets = make_networks(config.network, config.bc.learning_rate)
+    nets = make_networks(config.network, config.bc.learning_rate,
+                         config.bc.flat_optimizer)
     if config.seeds:
         return _seeds_learner(config, nets, init_fn)
 

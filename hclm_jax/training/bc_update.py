@@ -68,15 +68,17 @@ def _example_inputs(config: TransporterConfig, batch_size: int = 1):
     return x, jnp.zeros((batch_size, 2), jnp.int32)
 
 
-def make_networks(config: TransporterConfig, learning_rate: float) -> Networks:
-    """Modules and Adam optimizers (frozen CLIP leaves get ``set_to_zero``)."""
+def make_networks(config: TransporterConfig, learning_rate: float,
+                  flat_optimizer: bool = False) -> Networks:
+    """Modules and Adam optimizers (frozen CLIP leaves get ``set_to_zero``; one flat Adam per
+    network if ``flat_optimizer``: ``bc.make_optimizer``)."""
     pick, place = PickNet(config), PlaceNet(config)
     x, p = _example_inputs(config)
     key = jax.random.key(0)
     pick_params = jax.eval_shape(pick.init, key, x)["params"]
     place_params = jax.eval_shape(place.init, key, x, p)["params"]
-    return Networks(pick, place, bc.make_optimizer(learning_rate, pick_params),
-                    bc.make_optimizer(learning_rate, place_params))
+    return Networks(pick, place, bc.make_optimizer(learning_rate, pick_params, flat_optimizer),
+                    bc.make_optimizer(learning_rate, place_params, flat_optimizer))
 
 
 def default_init(module, key, load_clip: bool = True) -> dict:
