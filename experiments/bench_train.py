@@ -503,7 +503,7 @@ def bench_bc(method: str, preset: str, iters: int, assumptions: dict, profile=No
     ``TransporterConfig.correlation`` ("conv" or "fft"); with ``tasks_``, also its per-task
     projections (``bc_by_task``)."""
     cfg = bc_config({"preset": preset, "algorithm": f"bc-{method}", "correlation": correlation})
-    nets = bc_train.make_networks(cfg.network, cfg.bc.learning_rate)
+    nets = bc_train.make_networks(cfg.network, cfg.bc.learning_rate, cfg.bc.flat_optimizer)
     h, w = workspace.IMAGE_SHAPE
     n = 8
     data = {"rgb": jnp.zeros((n, h, w, 3), jnp.uint8), "height": jnp.zeros((n, h, w), jnp.float32),
@@ -516,6 +516,7 @@ def bench_bc(method: str, preset: str, iters: int, assumptions: dict, profile=No
     row = {"what": "train", "algorithm": f"bc-{method}", "preset": preset,
            "batch": cfg.batch_size, "correlation": cfg.network.correlation,
            "correlation_precision": cfg.network.correlation_precision,
+           "flat_optimizer": cfg.bc.flat_optimizer,
            **xla_analysis(compiled), "lower_s": lower_s,
            "compile_s": compile_s}
     if iters > 0:

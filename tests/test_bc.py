@@ -187,3 +187,11 @@ def test_flat_optimizer_is_a_checked_config_field():
     assert bc.BCConfig(flat_optimizer=True).flat_optimizer
     with pytest.raises(ValueError, match="flat_optimizer"):
         bc.BCConfig(flat_optimizer="yes")
+
+
+def test_the_default_preset_uses_the_flat_adam_and_the_cpu_presets_do_not():
+    from hclm_jax.training import bc_train
+
+    assert bc_train.preset_config("default", method="two-stream").bc.flat_optimizer
+    assert not bc_train.preset_config("cpu", method="two-stream").bc.flat_optimizer
+    assert not bc_train.preset_config("small").bc.flat_optimizer

@@ -195,7 +195,9 @@ def preset_config(preset: str = "default", task: str = "block-insertion",
     """``TrainConfig`` of a preset, with field overrides (None values are ignored).
 
     - ``default`` (one GPU): 100 demos, 6000 updates at batch 8 (48k samples, about Ravens'
-      40k iterations at batch 1), validation of 100 episodes every 1000 updates, test of 100.
+      40k iterations at batch 1), validation of 100 episodes every 1000 updates, test of 100,
+      Adam over one flat vector per network (``BCConfig.flat_optimizer``: the same updates;
+      19.0 against 17.2 updates/s for the two-stream on one H100, session 37).
     - ``small`` (CPU smoke run): width-4 networks, 2 demos, 20 updates at batch 2, validation
       of 2 episodes every 10 updates, test of 2 episodes.
     - ``cpu`` (a real run on a 2-core CPU, about 20-30 minutes with demos and test): the ``cpu``
@@ -217,7 +219,8 @@ def preset_config(preset: str = "default", task: str = "block-insertion",
                            batch_size=2, log_every=10, eval_every=10, eval_episodes=2,
                            test_episodes=2, rollout_batch_size=2)
     else:
-        base = TrainConfig(task=task, method=method, network=net)
+        base = TrainConfig(task=task, method=method, network=net,
+                           bc=bc.BCConfig(flat_optimizer=True))
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if "log_every" not in overrides and ("steps" in overrides or "eval_every" in overrides):
         # Keep the chunking valid for any step budget and validation period: chunks divide both.

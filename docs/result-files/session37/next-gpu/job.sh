@@ -16,7 +16,8 @@
 #      fastest of the four (variant, allocator), for the time left before the deadline.
 R=/tmp/gn; W=/tmp/wn; ATC=/tmp/autotune; mkdir -p $R $W $ATC
 export PYTHONUNBUFFERED=1 HCLM_JAX_CACHE=/tmp/jaxcache
-# JOB_PRESET / JOB_DEMOS / RATE_PRESET (default, 100, default) exist for a CPU dry run only
+# JOB_PRESET, JOB_DEMOS, RATE_PRESET, RATE_BLOCKS, RATE_PER (default, 100, default, 3, 40)
+# exist for a CPU dry run only
 P=${JOB_PRESET:-default}; ND=${JOB_DEMOS:-100}
 T0=$(date +%s); DEADLINE=$(( T0 + ${JOB_SECONDS:-1500} ))
 N=docs/result-files/session37/next-gpu; TS=docs/result-files/session36/cpu/trace_summary.py
@@ -36,7 +37,7 @@ log "start demos (background) and (A)"
   echo "demos rc=$? end $(date +%s)") > $R/demos.log 2>&1 &
 DEMOS=$!
 XLA_FLAGS="$AT" XLA_PYTHON_CLIENT_MEM_FRACTION=.75 timeout -k 10 720 python3 $N/rate37.py \
-  $R/rate_a.jsonl per-leaf,flat 3 40 --profile $R/prof > $R/rate_a.log 2>&1
+  $R/rate_a.jsonl per-leaf,flat ${RATE_BLOCKS:-3} ${RATE_PER:-40} --profile $R/prof > $R/rate_a.log 2>&1
 log "end (A) rc=$?"
 find $R/prof -name '*.xplane.pb' -delete 2>/dev/null
 for v in per-leaf flat; do
@@ -45,7 +46,7 @@ for v in per-leaf flat; do
 done
 log "start (B) not preallocated"
 XLA_FLAGS="$AT" XLA_PYTHON_CLIENT_PREALLOCATE=false timeout -k 10 300 python3 $N/rate37.py \
-  $R/rate_b.jsonl per-leaf,flat 3 40 > $R/rate_b.log 2>&1
+  $R/rate_b.jsonl per-leaf,flat ${RATE_BLOCKS:-3} ${RATE_PER:-40} > $R/rate_b.log 2>&1
 log "end (B) rc=$?"
 wait $DEMOS; log "demos: $(tail -n 1 $R/demos.log)"
 # the fastest (variant, allocator): median of each one's blocks 1 and 2
