@@ -499,3 +499,26 @@ def test_needed_push_maps_give_the_full_loss_gradient_and_priorities(state, loss
                                                                  update_chunk=2))
     aux_n = _same_loss_gradient_priorities(state, loss_grad, batch, needed, FULL)
     np.testing.assert_array_equal(np.asarray(aux_n["has_maps"]), [False, True, True, True])
+
+
+def test_flat_adam_gives_dlan_the_per_leaf_adams_update(state):
+    """``HRLConfig.flat_optimizer``: two updates from the same state give the per-leaf Adam's
+    parameters (the optimizer state is one (mu, nu) pair of vectors instead of one per leaf)."""
+    flat_config = dataclasses.replace(CONFIG, hrl=dataclasses.replace(CONFIG.hrl,
+                                                                      flat_optimizer=True))
+    flat = state.replace(opt_state=hrl.make_optimizer(flat_config, state.params).init(state.params))
+    per_leaf = state
+    step = jax.jit(hrl.update_step, static_argnames="config")
+    for seed in (0, 1):
+        batch = make_batch(r_t=1.0, seed=seed)
+        per_leaf = step(per_leaf, batch, 0, config=CONFIG)[0]
+        flat = step(flat, batch, 0, config=flat_config)[0]
+    assert len(jax.tree_util.tree_leaves(flat.opt_state)) < len(
+        jax.tree_util.tree_leaves(per_leaf.opt_state)) // 4
+    moved = 0
+    for a, b, a0 in zip(jax.tree_util.tree_leaves(per_leaf.params),
+                        jax.tree_util.tree_leaves(flat.params),
+                        jax.tree_util.tree_leaves(state.params)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+        moved += not np.array_equal(np.asarray(a), np.asarray(a0))
+    assert moved > 0
