@@ -67,8 +67,9 @@ class BCConfig:
         (``optax.flatten``) instead of one Adam per parameter leaf. Same math (Adam is
         elementwise; a test checks the parameters agree), far fewer kernels and buffers per
         update: XLA:CPU's default two-stream update has 3375 fusions instead of 4433 and 599
-        argument buffers instead of 1767 (docs/design-notes.md "Flat Adam"). Ours; default
-        False (per-leaf) until a GPU run shows the flat one faster.
+        argument buffers instead of 1767; on one H100 the update ran 19.0 instead of 13.1-17.6
+        updates/s (docs/design-notes.md "Flat Adam"). Ours. The ``default`` preset sets True;
+        the field's default stays False, the layout of checkpoints written before it existed.
     """
 
     learning_rate: float = 1e-4

@@ -197,7 +197,7 @@ def preset_config(preset: str = "default", task: str = "block-insertion",
     - ``default`` (one GPU): 100 demos, 6000 updates at batch 8 (48k samples, about Ravens'
       40k iterations at batch 1), validation of 100 episodes every 1000 updates, test of 100,
       Adam over one flat vector per network (``BCConfig.flat_optimizer``: the same updates;
-      19.0 against 17.2 updates/s for the two-stream on one H100, session 37).
+      19.0 against 13.1-17.6 updates/s for the two-stream on one H100, session 37).
     - ``small`` (CPU smoke run): width-4 networks, 2 demos, 20 updates at batch 2, validation
       of 2 episodes every 10 updates, test of 2 episodes.
     - ``cpu`` (a real run on a 2-core CPU, about 20-30 minutes with demos and test): the ``cpu``
