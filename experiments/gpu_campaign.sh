@@ -10,8 +10,9 @@
 #               GPU) or default (the paper's sizes: with the FFT transport correlation and the
 #               default preset's flat Adam one H100 ran two-stream BC at 19 updates/s, and its
 #               whole protocol in 9.1 minutes with compiles, session 37; HCLM's full
-#               protocol alone took 16.4 min on one H200 on cluttered-block-insertion with the oracle option, session 32, and 16.9 min
-#               on one H100 on cluttered-block-stacking at the default preset's 0.11 updates
+#               protocol alone took 16.4 min on one H200 on cluttered-block-insertion
+#               with the oracle option, session 32, and 16.9 min on one H100
+#               on cluttered-block-stacking at the default preset's 0.11 updates
 #               per world-step on the long-horizon tasks, session 33, so BC and HCLM together
 #               do not fit a lease)
 #   $CAMPAIGN_BENCH_PRESETS: the presets of bench_train (default: PRESET), e.g. default,cpu
